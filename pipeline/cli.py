@@ -96,7 +96,10 @@ def check(study_dir: Path):
 @click.option("--processed", "processed_root", type=click.Path(file_okay=False, path_type=Path),
               default=Path("processed"), show_default=True)
 def validate(study_dir: Path, processed_root: Path):
-    """Compare a simulated study's processed tables with its truth/ and print the errors."""
+    """Compare a simulated study's processed tables with its truth/ and print the errors.
+
+    Rows with a criterion are the issues' acceptance limits; the exit status is 1 if one is not
+    met."""
     import pandas as pd
 
     from .validate import validate as run_validation
@@ -109,9 +112,16 @@ def validate(study_dir: Path, processed_root: Path):
         table = run_validation(study_dir, processed)
     except FileNotFoundError as exc:
         raise click.UsageError(str(exc)) from None
-    with pd.option_context("display.width", 200, "display.max_columns", 20,
+    with pd.option_context("display.width", 250, "display.max_columns", 20,
                            "display.float_format", "{:.4g}".format):
-        click.echo(table.to_string(index=False))
+        click.echo(table.astype(object).where(table.notna(), "").to_string(index=False))
+    judged = table[table["pass"].notna()]
+    failed = judged[~judged["pass"].astype(bool)]
+    click.echo(f"\nacceptance criteria met: {len(judged) - len(failed)} of {len(judged)}")
+    for _, r in failed.iterrows():
+        click.echo(f"  not met: {r['stage']} {r['quantity']} ({r['criterion']} {r['unit']})")
+    if len(failed):
+        raise SystemExit(1)
 
 
 @main.command()
@@ -171,14 +181,22 @@ def settings():
               show_default=True, help="small: a few trials per condition; full: the protocol.")
 @click.option("--compress/--no-compress", default=True, show_default=True,
               help="gzip the recordings.")
+@click.option("--noise-scale", type=click.FloatRange(min=0), default=1.0, show_default=True,
+              help="Multiply the white measurement noise (0: none; hum, spikes and dropped "
+                   "packets stay). Same random draws at any scale.")
+@click.option("--passive-drift-scale", type=click.FloatRange(min=0), default=1.0,
+              show_default=True,
+              help="Multiply the cyclists' trial-to-trial passive drift (0: none).")
 @click.option("--force", is_flag=True, help="Write into OUT_DIR even if it is not empty.")
-def simulate(out_dir: Path, n_subjects, seed: int, scale: str, compress: bool, force: bool):
+def simulate(out_dir: Path, n_subjects, seed: int, scale: str, compress: bool, noise_scale: float,
+             passive_drift_scale: float, force: bool):
     """Write a simulated raw study to OUT_DIR, with its ground truth in OUT_DIR/truth/."""
     from .simulate import simulate_study
 
     if out_dir.exists() and any(out_dir.iterdir()) and not force:
         raise click.UsageError(f"{out_dir} is not empty; choose a new folder or pass --force")
-    simulate_study(out_dir, n_subjects=n_subjects, seed=seed, scale=scale, compress=compress)
+    simulate_study(out_dir, n_subjects=n_subjects, seed=seed, scale=scale, compress=compress,
+                   noise_scale=noise_scale, passive_drift_scale=passive_drift_scale)
     click.echo(f"simulated study written to {out_dir}", err=True)
 
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
 import pandas as pd
 
 from . import io as rawio
@@ -35,6 +36,29 @@ def qa_rows(rows: list[dict]) -> pd.DataFrame:
         return frame
     frame["trial"] = pd.to_numeric(frame["trial"], errors="coerce").astype("Int64")
     return frame.astype({"value": float, "limit": float})
+
+
+def rewrite_stage_tables(processed: Path, stage: str, tables: dict[str, pd.DataFrame]) -> None:
+    """Write one stage's recomputed tables into an existing processed folder (``nmes stats``,
+    ``nmes model compare``): each table replaced atomically, and that stage's rows of ``qa``
+    (``tables["qa"]``) replacing the ones the last run wrote."""
+    from .tables import read_table
+
+    tables = dict(tables)
+    qa_new = tables.pop("qa", qa_rows([]))
+    for name, frame in tables.items():
+        write_table(processed, name, frame)
+    qa = read_table(processed, "qa")
+    if qa is not None and "stage" in qa.columns:
+        mine = (qa["stage"] == stage).to_numpy()
+        at = int(np.argmax(mine)) if mine.any() else len(qa)     # where the run put them
+        keep = qa[~mine]
+        before, after = keep[keep.index < at], keep[keep.index >= at]
+        parts = [p for p in (before, qa_new, after) if len(p)]
+        qa = pd.concat(parts, ignore_index=True) if parts else qa_rows([])
+    else:
+        qa = qa_new
+    write_table(processed, "qa", qa)
 
 
 INTERNAL_TRIAL_COLUMNS = ("path", "path_c1", "path_calibration", "valid")

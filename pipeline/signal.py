@@ -146,6 +146,9 @@ def despike(x: np.ndarray, threshold_mad: float, width: int = 5) -> tuple[np.nda
     A sample is a spike when it departs from the running median of ``width`` samples by more than
     ``threshold_mad`` robust standard deviations (1.4826 × the median absolute departure over the
     record). A smooth signal follows its running median closely, so genuine force changes are kept.
+    A quantised, low-pass recording (the A/D step larger than the sample-to-sample noise) follows
+    it exactly in most samples, leaving that median at 0; the median non-zero change between
+    consecutive samples (at least one A/D step) is then the floor of the scale.
     """
     from scipy.ndimage import median_filter
 
@@ -154,6 +157,10 @@ def despike(x: np.ndarray, threshold_mad: float, width: int = 5) -> tuple[np.nda
         return v.copy(), 0
     resid = v - median_filter(v, size=width, mode="nearest")
     scale = 1.4826 * np.median(np.abs(resid - np.median(resid)))
+    steps = np.abs(np.diff(v))
+    steps = steps[steps > 0]
+    if steps.size:
+        scale = max(scale, float(np.median(steps)))
     if scale == 0:
         return v.copy(), 0
     bad = np.abs(resid) > threshold_mad * scale

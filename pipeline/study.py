@@ -83,7 +83,6 @@ class CyclingSettings:
                                 doc="which switch edge marks the angle")
     switch_threshold_v: float = _setting(2.5, doc="switch logic threshold")
     stim_threshold_v: float = _setting(2.5, doc="stimulation-flag logic threshold")
-    resample_hz: float = _setting(250.0, minimum=1.0, doc="crank angle resampled at this rate")
     pedal_gap_deg: float = _setting(10.0, minimum=0.0, maximum=90.0,
                                     doc="width of the potentiometer gap")
     power_revolutions: int = _setting(6, minimum=1, doc="complete revolutions averaged for power")

@@ -44,6 +44,11 @@ def write_table(directory: Path, name: str, frame: pd.DataFrame) -> list[Path]:
     import io
 
     frame = frame.reset_index(drop=True)
+    # text columns as plain objects, whether built in memory or read back (pandas' "str"
+    # dtype), so that a table rewritten from processed/ has the same schema and bytes
+    frame = frame.astype({c: object for c in frame.columns
+                          if pd.api.types.is_string_dtype(frame[c].dtype)
+                          and frame[c].dtype != object})
     buffer = io.BytesIO()
     frame.to_parquet(buffer, index=False)
     parquet = directory / f"{name}.parquet"

@@ -2,7 +2,9 @@
 
 Only this module reads ``truth/``. For each recovered quantity it reports the error
 (processed − truth) as median and 95th percentile of the absolute error, the maximum, the signed
-median (bias) and the number of pairs, plus exact-set agreement for exclusion decisions.
+median (bias) and the number of pairs, plus exact-set agreement for exclusion decisions. Where an
+issue states an acceptance limit for a quantity, the row carries it (``criterion``), whether it is
+met (``pass``) and the share of pairs within it (``within_pct``).
 """
 
 from __future__ import annotations
@@ -17,21 +19,35 @@ from .tables import read_table
 KEYS = ["subject", "session", "trial"]
 
 
-def error_row(quantity: str, unit: str, estimate, truth) -> dict:
+_STATISTIC = {"median_abs": "median", "p95_abs": "p95", "max_abs": "max"}
+
+
+def error_row(quantity: str, unit: str, estimate, truth, limits: dict | None = None) -> dict:
+    """Error statistics of ``estimate − truth``; ``limits`` maps a statistic (``median_abs``,
+    ``p95_abs``, ``max_abs``) to the largest value an issue's acceptance criterion allows."""
     err = np.asarray(estimate, dtype=float) - np.asarray(truth, dtype=float)
     err = err[np.isfinite(err)]
-    if err.size == 0:
-        return {"quantity": quantity, "unit": unit, "n": 0}
-    a = np.abs(err)
-    return {"quantity": quantity, "unit": unit, "n": int(err.size),
-            "median_abs": float(np.median(a)), "p95_abs": float(np.percentile(a, 95)),
-            "max_abs": float(a.max()), "median_signed": float(np.median(err))}
+    row = {"quantity": quantity, "unit": unit, "n": int(err.size)}
+    if err.size:
+        a = np.abs(err)
+        row.update(median_abs=float(np.median(a)), p95_abs=float(np.percentile(a, 95)),
+                   max_abs=float(a.max()), median_signed=float(np.median(err)))
+    if limits:
+        row["criterion"] = " and ".join(f"{_STATISTIC[k]} ≤ {v:g}" for k, v in limits.items())
+        row["pass"] = bool(err.size) and all(row[k] <= v for k, v in limits.items())
+        if err.size:
+            row["within_pct"] = float(100 * np.mean(np.abs(err) <= min(limits.values())))
+    return row
 
 
-def set_row(quantity: str, found: set, expected: set) -> dict:
-    return {"quantity": quantity, "unit": "set", "n": len(expected),
-            "missed": len(expected - found), "extra": len(found - expected),
-            "exact": found == expected}
+def set_row(quantity: str, found: set, expected: set, criterion: bool = False) -> dict:
+    """Agreement of two sets of trials; ``criterion``: an issue requires them to be equal."""
+    row = {"quantity": quantity, "unit": "set", "n": len(expected),
+           "missed": len(expected - found), "extra": len(found - expected),
+           "exact": found == expected}
+    if criterion:
+        row.update(criterion="exact", **{"pass": found == expected})
+    return row
 
 
 def match_contractions(found: pd.DataFrame, truth: pd.DataFrame,
@@ -69,10 +85,13 @@ def validate_biodex(processed: Path, truth_dir: Path) -> list[dict]:
                            ("time_up50_s", "ms", 1000), ("time_up95_s", "ms", 1000),
                            ("time_down50_s", "ms", 1000), ("time_down95_s", "ms", 1000)):
         rows.append(error_row(q, unit, iso[q] * scale, iso[f"{q}_true"] * scale))
+    delay_limits = {"median_abs": 1.0, "p95_abs": 2.0}          # issue 3
     rows.append(error_row("rise_delay_ms", "ms", iso["rise_delay_ms"],
-                          1000 * (iso["time_torque_on_s_true"] - iso["stim_on_s_true"])))
+                          1000 * (iso["time_torque_on_s_true"] - iso["stim_on_s_true"]),
+                          delay_limits))
     rows.append(error_row("fall_delay_ms", "ms", iso["fall_delay_ms"],
-                          1000 * (iso["time_torque_declined_s_true"] - iso["stim_off_s_true"])))
+                          1000 * (iso["time_torque_declined_s_true"] - iso["stim_off_s_true"]),
+                          delay_limits))
     calibration = truth_dir / "biodex_calibration.parquet"
     poor = set()
     if calibration.is_file():
@@ -81,7 +100,8 @@ def validate_biodex(processed: Path, truth_dir: Path) -> list[dict]:
     good = ~pd.Series([(s, t) in poor for s, t in zip(iso["subject"], iso["session"])],
                       index=iso.index, dtype=bool)
     rows.append(error_row("active_torque_nm (isometric, well-calibrated sessions)", "N·m",
-                          iso.loc[good, "active_torque_nm"], iso.loc[good, "active_torque_nm_true"]))
+                          iso.loc[good, "active_torque_nm"], iso.loc[good, "active_torque_nm_true"],
+                          {"max_abs": 0.1}))
     if (~good).any():
         rows.append(error_row("active_torque_nm (isometric, poorly calibrated sessions)", "N·m",
                               iso.loc[~good, "active_torque_nm"],
@@ -104,13 +124,14 @@ def validate_biodex(processed: Path, truth_dir: Path) -> list[dict]:
                 for p in ("a", "b"):
                     true = part[f"weight_{p}_nm_true"]
                     rows.append(error_row(f"weight_{p}_nm{label}", "%",
-                                          100 * (part[f"weight_{p}_nm"] - true) / true.abs(), 0))
+                                          100 * (part[f"weight_{p}_nm"] - true) / true.abs(), 0,
+                                          None if label else {"max_abs": 2.0}))
     if trials is not None:
         tt = truth_trials[truth_trials["active"] == 1]
         found = set(map(tuple, trials.loc[trials["current_excluded"] & (trials["active"] == 1),
                                           KEYS].astype({"trial": int}).values.tolist()))
         expected = set(map(tuple, tt.loc[tt["beyond_limit"], KEYS].values.tolist()))
-        rows.append(set_row("trials excluded for current deviation", found, expected))
+        rows.append(set_row("trials excluded for current deviation", found, expected, True))
         t = trials.astype({"trial": int}).merge(truth_trials, on=KEYS, suffixes=("", "_true"))
         rows.append(error_row("current_deviation_pct", "%", t["current_deviation_pct"],
                               t["current_deviation_pct_true"]))
@@ -118,7 +139,7 @@ def validate_biodex(processed: Path, truth_dir: Path) -> list[dict]:
                                   KEYS + ["contraction"]].values.tolist()))
     flagged = set(map(tuple, dyn.loc[dyn["contraction_flags"].str.contains(
         "began|not on through"), KEYS + ["contraction"]].values.tolist()))
-    rows.append(set_row("isokinetic contractions too late for the reference", flagged, late))
+    rows.append(set_row("isokinetic contractions too late for the reference", flagged, late, True))
     return rows
 
 
@@ -130,4 +151,8 @@ def validate(study_dir: Path, processed: Path) -> pd.DataFrame:
 
     rows = [dict(stage="biodex", **r) for r in validate_biodex(Path(processed), truth_dir)]
     rows += [dict(stage="cycling", **r) for r in validate_cycling(Path(processed), truth_dir)]
-    return pd.DataFrame(rows)
+    table = pd.DataFrame(rows)
+    for col in ("criterion", "pass", "within_pct"):
+        if col not in table:
+            table[col] = pd.NA
+    return table

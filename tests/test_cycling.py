@@ -21,7 +21,7 @@ from pipeline.cycling.stage import (analyse_trial, last_revolution_mask, load_tr
                                     synchronise_session)
 from pipeline.io.calibration import ChannelFit
 from pipeline.io.recording import Recording
-from pipeline.signal import butterworth_zero_lag, residual_analysis
+from pipeline.signal import butterworth_zero_lag, despike, residual_analysis
 from pipeline.simulate import cycling as simc
 from pipeline.study import Settings
 
@@ -52,6 +52,31 @@ def test_filter_minus_3db_at_stated_cutoff(cutoff, order):
     mid = slice(5000, 15000)
     gain = np.sqrt(np.mean(y[mid] ** 2) / np.mean(x[mid] ** 2))
     assert 20 * np.log10(gain) == pytest.approx(-3.0103, abs=0.02)
+
+
+# ---------------------------------------------------------------------------------------------
+# spikes
+
+@pytest.mark.parametrize("noise_n", [0.0, 0.2, 1.2])
+def test_despike_finds_spikes_in_a_quantised_low_pass_recording(noise_n):
+    """Pedal forces as Computer 2 records them: a smooth force, noise through the 25 Hz analogue
+    filter and 12-bit steps of 0.59 N (the normal channel). Most samples then equal their
+    running median exactly, which once left the robust scale at 0 and every spike in place."""
+    rng = np.random.default_rng(4)
+    fs = 250.0
+    t = np.arange(3000) / fs
+    b, a = sps.butter(2, 25.0, fs=fs)
+    force = 60 + 25 * np.sin(2 * np.pi * 0.83 * t) + noise_n * sps.lfilter(b, a, rng.normal(0, 2.4, t.size))
+    step = 0.59
+    x = np.round(force / step) * step
+    spiked = x.copy()
+    where = [400, 1234, 2801]
+    spiked[where] += [300.0, -150.0, 120.0]
+    y, n = despike(spiked, 10.0)
+    assert n == 3
+    assert np.abs(y[where] - x[where]).max() < 2 * step + 3 * noise_n     # interpolated back
+    assert np.array_equal(np.delete(y, where), np.delete(x, where))      # nothing else touched
+    assert despike(x, 10.0)[1] == 0
 
 
 # ---------------------------------------------------------------------------------------------

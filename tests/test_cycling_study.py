@@ -145,3 +145,27 @@ def test_trial_without_switch_edges_fails_alone(cyc_study, tmp_path):
     assert t.loc[t["trial_id"] == tid, "status"].item() == "failed"
     qa = pd.read_parquet(processed / "qa.parquet")
     assert ((qa["trial_id"] == tid) & (qa["status"] == "fail")).any()
+
+
+def test_validate_reports_the_issue_criteria_and_exact_spikes(cyc_study, cyc_processed):
+    """`nmes validate` rows carry issue 4's limits; every limit but the per-trial 2 % on mean
+    power is met on this study (see test_mean_power_and_firing_angles for why that one is not),
+    and the simulated pedal-force spikes are found exactly."""
+    _, processed = cyc_processed
+    rows = pd.DataFrame(validate_cycling(processed, cyc_study / "truth")).set_index("quantity")
+    judged = rows[rows["criterion"].notna()]
+    assert set(judged.index) == {
+        "sync offset (C2 − C1 at first C2 sample)", "clock drift per session",
+        "crank angle after resampling, RMS", "mean power (well-calibrated sessions)",
+        "stimulation on angle (Computer 1 flag) in pulse intervals",
+        "stimulation off angle (Computer 1 flag) in pulse intervals"}
+    power = judged.loc["mean power (well-calibrated sessions)"]
+    assert power["unit"] == "%"
+    assert power["criterion"] == "max ≤ 2" and 0 < power["within_pct"] < 100
+    assert power["pass"] == (power["max_abs"] <= 2.0)
+    others = judged.drop(index="mean power (well-calibrated sessions)")
+    assert others["pass"].astype(bool).all()
+    spikes = rows.loc["trials with a pedal-force spike"]
+    assert spikes["n"] > 0 and spikes["exact"]
+    assert rows.loc["pedal-force spikes per trial", "max_abs"] == 0
+

@@ -171,7 +171,10 @@ def test_cli_study_commands(staged, tmp_path):
     assert r.exit_code == 0, r.output
     par = {(x["subject"], x["parameter"]): x["value"] for x in json.loads(r.output)["parameters"]}
     assert par[("S01", "vastus_slack_m")] == pytest.approx(0.150, abs=2e-4)
-    r = runner.invoke(model, ["compare", str(study.root), "--processed", str(tmp_path), "--no-interaction"])
+    r = runner.invoke(model, ["compare", str(study.root), "--processed", str(tmp_path)])
     assert r.exit_code == 0, r.output
-    assert (folder / "model" / "model_fit_summary.parquet").is_file()
-    assert pd.read_parquet(folder / "model" / "model_cycling_agreement.parquet").empty   # no cycling table
+    assert (folder / "model_fit_summary.parquet").is_file()
+    assert pd.read_parquet(folder / "model_cycling_agreement.parquet").empty   # no cycling table
+    assert not (folder / "model").exists()                      # one copy of the model tables
+    qa = pd.read_parquet(folder / "qa.parquet")
+    assert (qa["stage"] == "model").any()

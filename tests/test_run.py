@@ -73,6 +73,11 @@ def test_rerun_gives_identical_bytes(tiny_study, tmp_path):
     second = tree_digest(tmp_path / "processed") | tree_digest(tmp_path / "reports")
     assert first == second
     assert not any(".tmp" in name for name in first)
+    # the stage commands recompute from processed/ and write the very same tables back
+    processed = tree_digest(tmp_path / "processed")
+    for command in (["model", "compare"], ["stats"]):
+        assert run_cli([*command, str(tiny_study)], tmp_path).exit_code == 0, command
+        assert tree_digest(tmp_path / "processed") == processed, command
 
 
 def test_unreadable_trial_is_reported_and_the_rest_runs(tiny_study, tmp_path):

@@ -100,6 +100,36 @@ def test_same_seed_same_bytes(tmp_path):
                                                                 np.random.default_rng(42)).c2_counts)
 
 
+def test_noise_scale_changes_only_the_white_noise(tmp_path):
+    """The same draws at any noise scale: truth and Computer 1 logs identical; Computer 2 files
+    differ only on the pedal force and potentiometer channels, by about the stated noise."""
+    spec = make_subjects(1, SEED)[0]
+    runs = {}
+    for scale in (1.0, 0.0):
+        out = tmp_path / f"n{scale:g}"
+        result = c.simulate_subject(spec, protocol_rng(SEED, 0, PROTOCOL_CYCLING), out, "small",
+                                    False, muscle_model="static", noise_scale=scale)
+        runs[scale] = (out, pd.DataFrame(result.trials),
+                       {k: pd.concat(v, ignore_index=True) for k, v in result.truth.items()})
+    (noisy, trials, truth1), (quiet, _, truth0) = runs[1.0], runs[0.0]
+    assert truth1.keys() == truth0.keys()
+    for name in truth1:
+        pd.testing.assert_frame_equal(truth1[name], truth0[name])
+    pedal = [c.C2_CHANNELS.index(ch) for ch in
+             ("shear_r", "normal_r", "shear_l", "normal_l", "pedal_r", "pedal_l")]
+    others = [j for j in range(len(c.C2_CHANNELS)) if j not in pedal]
+    for _, row in trials.iterrows():
+        assert (noisy / row["file_c1"]).read_bytes() == (quiet / row["file_c1"]).read_bytes()
+        _, n1 = read_ads(noisy / row["file"])
+        _, n0 = read_ads(quiet / row["file"])
+        assert np.array_equal(n1[:, others], n0[:, others])
+        dv = volts(n1[:, pedal]) - volts(n0[:, pedal])
+        rms = np.sqrt(np.mean(dv ** 2, axis=0))
+        # 0.012 V on the forces, 0.003 V on the potentiometers, plus 12-bit steps (4.9 mV)
+        assert np.all(rms[:4] > 0.008) and np.all(rms[:4] < 0.016)
+        assert np.all(rms[4:] < 0.006)
+
+
 # ------------------------------------------------------------------ files follow raw-formats
 
 def test_trials_table_and_files_parse(study):
@@ -457,8 +487,8 @@ def test_optimum_is_a_maximum():
 # ------------------------------------------------------------------ the Hill generator (issue 5 item 7)
 
 def test_simulator_geometry_equals_the_models_closed_form():
-    """The simulator's leg kinematics and pipeline.models' are the same closed form (the Hill
-    generator takes muscle–tendon lengths from the latter, the pedal statics from the former)."""
+    """The simulator's leg kinematics (pedal statics) wrap pipeline.models' closed form (muscle–
+    tendon lengths for the Hill generator): joint angles and dq/dφ agree in both conventions."""
     from pipeline.models import cycling as mc
 
     g = c.default_trial_spec().geometry

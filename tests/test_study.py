@@ -19,7 +19,7 @@ def test_tiny_study_loads_with_defaults(tiny_study):
     assert s.biodex.reference_angle_deg == 60.0 and s.biodex.reference_window_deg == 0.5
     assert s.qa.current_deviation_limit_pct == 7.0
     assert s.filter.order == 4 and s.filter.cutoff_hz == 10.0
-    assert s.cycling.switch_angle_deg == 320.0 and s.cycling.resample_hz == 250.0
+    assert s.cycling.switch_angle_deg == 320.0
     assert s.cycling.power_revolutions == 6
     trials = study.trials
     assert list(trials["trial_id"]) == ["S01/isometric/1", "S01/isometric/2", "S01/cycling2/1"]

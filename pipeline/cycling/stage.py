@@ -599,11 +599,6 @@ def run(ctx: Context) -> dict[str, pd.DataFrame]:
     trials = trials[~trials["trial_id"].isin(failed)]
     rows, qa, profiles, sessions, crank_parts = [], [], [], [], []
     trace = None
-    if settings.cycling.resample_hz != 250.0:
-        qa.append({"stage": "cycling", "check": "resample_hz", "status": "warn",
-                   "value": settings.cycling.resample_hz,
-                   "message": "the crank is resampled at Computer 2's own sample times "
-                              "(003 §4.4.4); cycling.resample_hz is not used"})
     sessions_in_order = list(trials.groupby(["subject", "session"], sort=True))
     for (subject, session), group in ctx.iterate(sessions_in_order, "Cycling sessions"):
         res = analyse_session(ctx, group)

@@ -37,7 +37,7 @@ def validate_cycling(processed_dir: Path, truth_dir: Path) -> list[dict]:
     ok = t[t["status"] == "ok"]
     rows = [set_row("cycling trials processed", set(ok["trial_id"]), set(t["trial_id"]))]
     rows.append(error_row("sync offset (C2 − C1 at first C2 sample)", "ms",
-                          ok["sync_offset_s"] * 1e3, ok["c2_minus_c1_s"] * 1e3))
+                          ok["sync_offset_s"] * 1e3, ok["c2_minus_c1_s"] * 1e3, {"max_abs": 1.0}))
     rows.append(error_row("sync offset, trial's own least squares", "ms",
                           (ok["sync_offset_trial_s"] + ok["drift_ppm"] * 1e-6
                            * (ok["c2_start_c1_s"] - ok["sync_t_ref_c1_s"])) * 1e3,
@@ -46,7 +46,7 @@ def validate_cycling(processed_dir: Path, truth_dir: Path) -> list[dict]:
     if sess is not None:
         s = sess.merge(sessions_true, on=["subject", "session"], suffixes=("", "_true"))
         rows.append(error_row("clock drift per session", "ppm", s["drift_ppm"],
-                              s["clock_drift_ppm"]))
+                              s["clock_drift_ppm"], {"max_abs": 5.0}))
     crank = read_table(processed_dir, "cycling_crank")
     if crank is not None and len(crank):
         errs = []
@@ -66,15 +66,17 @@ def validate_cycling(processed_dir: Path, truth_dir: Path) -> list[dict]:
         e = np.concatenate(errs) if errs else np.array([])
         rows.append(error_row("crank angle after resampling", "deg", e, 0.0))
         if e.size:
+            rms = float(np.sqrt(np.mean(e**2)))
             rows.append({"quantity": "crank angle after resampling, RMS", "unit": "deg",
-                         "n": int(e.size), "median_abs": float(np.sqrt(np.mean(e**2)))})
+                         "n": int(e.size), "median_abs": rms, "criterion": "RMS ≤ 0.5",
+                         "pass": rms <= 0.5})
     good = ~pd.Series([(a, b) in poor for a, b in zip(ok["subject"], ok["session"])],
                       index=ok.index, dtype=bool)
     act = ok[(ok["active_true"] == 1) & ok["mean_power_w"].notna() & ok["mean_power_w_true"].notna()]
     g_act = act[good.loc[act.index]]
     rows.append(error_row("mean power (well-calibrated sessions)", "%",
                           100 * (g_act["mean_power_w"] - g_act["mean_power_w_true"])
-                          / g_act["mean_power_w_true"].abs(), 0.0))
+                          / g_act["mean_power_w_true"].abs(), 0.0, {"max_abs": 2.0}))
     rows.append(error_row("mean power (well-calibrated sessions)", "W",
                           g_act["mean_power_w"], g_act["mean_power_w_true"]))
     b_act = act[~good.loc[act.index]]
@@ -87,6 +89,8 @@ def validate_cycling(processed_dir: Path, truth_dir: Path) -> list[dict]:
     for q in ("on", "off"):
         e = ((act[f"stim_{q}_deg"] - act[f"stim_{q}_true_deg"] + 180.0) % 360.0) - 180.0
         rows.append(error_row(f"stimulation {q} angle (Computer 1 flag)", "deg", e, 0.0))
+        rows.append(error_row(f"stimulation {q} angle (Computer 1 flag) in pulse intervals",
+                              "pulses", e / act["pulse_uncertainty_deg"], 0.0, {"max_abs": 1.0}))
         e2 = ((act[f"stim_{q}_c2_deg"] - act[f"stim_{q}_true_deg"] + 180.0) % 360.0) - 180.0
         rows.append(error_row(f"stimulation {q} angle (Computer 2 flag)", "deg", e2, 0.0))
     prof = read_table(processed_dir, "cycling_profiles")
@@ -101,6 +105,10 @@ def validate_cycling(processed_dir: Path, truth_dir: Path) -> list[dict]:
     stalls = set(ok.loc[ok["c1_stalls"] > 0, "trial_id"])
     true_stalls = set(ok.loc[ok["n_stalls"] > 0, "trial_id"])
     rows.append(set_row("trials with a Computer 1 stall", stalls, true_stalls))
+    spikes = ok[[c for c in ok.columns if c.startswith("spikes_")]].sum(axis=1)
+    rows.append(set_row("trials with a pedal-force spike", set(ok.loc[spikes > 0, "trial_id"]),
+                        set(ok.loc[ok["n_spikes"] > 0, "trial_id"])))
+    rows.append(error_row("pedal-force spikes per trial", "samples", spikes, ok["n_spikes"]))
     rows.append(error_row("dropped packets per trial", "packets", ok["c1_dropped_packets"],
                           ok["n_dropped"]))
     return rows

@@ -190,35 +190,28 @@ def fit(study_dir: Path, processed_root: Path, as_json: bool):
 @model.command()
 @_study_argument
 @_processed_option
-@click.option("--no-interaction", is_flag=True, help="Skip the parameter-interaction experiment.")
 @_json_option
-def compare(study_dir: Path, processed_root: Path, no_interaction: bool, as_json: bool):
-    """Measured vs modelled curves (literature and fitted); writes processed/<study>/model/."""
-    from ..tables import write_table
-    from .compare import compare_all
-    from .stage import _with_trial_geometry
+def compare(study_dir: Path, processed_root: Path, as_json: bool):
+    """Measured vs modelled curves (literature and fitted): the model stage of `nmes run` again,
+    on the processed tables; rewrites its model_* tables and qa rows in processed/<study>/."""
+    from ..runner import rewrite_stage_tables
+    from .stage import INPUTS, compute
 
-    study, folder, t = _study_tables(study_dir, processed_root,
-                                     ("biodex_torque_angle", "biodex_isokinetic", "cycling_profiles"))
-    t["cycling_profiles"] = _with_trial_geometry(t["cycling_profiles"], study.trials)
-    out = compare_all(t, study.subjects, interaction=not no_interaction)
-    out_dir = folder / "model"
-    out_dir.mkdir(parents=True, exist_ok=True)
-    for name, frame in out.items():
-        if not name.startswith("_"):
-            write_table(out_dir, name, frame)
+    study, folder, t = _study_tables(study_dir, processed_root, INPUTS)
+    out = compute(t, study)
+    rewrite_stage_tables(folder, "model", out)
     summary = out["model_fit_summary"]
     agree = out["model_cycling_agreement"]
     by = (agree.groupby(["muscle", "variant"])[["pearson_r", "rms_nm"]].mean().reset_index()
           if len(agree) else pd.DataFrame(columns=["muscle", "variant", "pearson_r", "rms_nm"]))
     if as_json:
-        click.echo(json.dumps({"directory": str(out_dir), "fit_summary": _records(summary),
+        click.echo(json.dumps({"directory": str(folder), "fit_summary": _records(summary),
                                "cycling_by_muscle": _records(by)}, indent=2))
         return
     _echo_table(summary.drop(columns=["fit_message"]), False, "Biodex curves, RMS % of max:")
     click.echo("")
     _echo_table(by, False, f"Crank torque, mean over {agree['trial_id'].nunique() if len(agree) else 0} trials:")
-    click.echo(f"tables in {out_dir}", err=True)
+    click.echo(f"tables in {folder}", err=True)
 
 
 @model.command()

@@ -79,6 +79,39 @@ def geometry_from_subjects(subjects: pd.DataFrame, subject: str, trial: Mapping 
     return CyclingGeometry(**vals)
 
 
+def leg_closed_form(thigh_m: float, shank_m: float, crank_m: float, hip_x_m: float,
+                    hip_y_m: float, crank_deg) -> dict[str, np.ndarray]:
+    """The two-segment leg closed on the pedal at crank angles φ (deg from TDC; Eq. 4.2.1.7–12).
+
+    Absolute thigh (hip→knee) and shank (knee→pedal) angles ``alpha_t, alpha_s`` (rad, counter-
+    clockwise from the forward horizontal; the knee-up solution, which avoids hyperextension),
+    knee and pedal positions, the Jacobian ``j11, j12, j21, j22`` (dP/dq, m), ``dq_t, dq_s``
+    (dq/dφ, rad/rad, exact) and ``valid`` (pedal within reach; elsewhere the angles are those of
+    the nearest reachable configuration)."""
+    phi = np.deg2rad(np.asarray(crank_deg, dtype=float))
+    lt, ls, lc = thigh_m, shank_m, crank_m
+    px, py = lc * np.sin(phi), lc * np.cos(phi)
+    dx, dy = px - hip_x_m, py - hip_y_m
+    d = np.hypot(dx, dy)
+    cos_g = (lt**2 + d**2 - ls**2) / (2 * lt * d)
+    valid = np.abs(cos_g) <= 1.0
+    gamma = np.arccos(np.clip(cos_g, -1.0, 1.0))
+    alpha_t = np.arctan2(dy, dx) + gamma          # thigh hip→knee, knee above the hip–pedal line
+    kx, ky = hip_x_m + lt * np.cos(alpha_t), hip_y_m + lt * np.sin(alpha_t)
+    alpha_s = np.arctan2(py - ky, px - kx)        # shank knee→pedal
+    # dP/dφ = l_c (cos φ, −sin φ) = J dq/dφ, J = [[−lt sin a_t, −ls sin a_s], [lt cos a_t, ls cos a_s]]
+    j11, j12 = -lt * np.sin(alpha_t), -ls * np.sin(alpha_s)
+    j21, j22 = lt * np.cos(alpha_t), ls * np.cos(alpha_s)
+    det = j11 * j22 - j12 * j21
+    vx, vy = lc * np.cos(phi), -lc * np.sin(phi)
+    with np.errstate(divide="ignore", invalid="ignore"):   # singular only with the knee straight
+        dq_t = (j22 * vx - j12 * vy) / det
+        dq_s = (-j21 * vx + j11 * vy) / det
+    return {"phi": phi, "alpha_t": alpha_t, "alpha_s": alpha_s, "knee_x": kx, "knee_y": ky,
+            "pedal_x": px, "pedal_y": py, "j11": j11, "j12": j12, "j21": j21, "j22": j22,
+            "dq_t": dq_t, "dq_s": dq_s, "valid": valid}
+
+
 def leg_kinematics(geom: CyclingGeometry, crank_deg, trunk_recline_deg: float = 20.0) -> dict[str, np.ndarray]:
     """Closed-form leg configuration at crank angles φ (deg from TDC).
 
@@ -88,33 +121,19 @@ def leg_kinematics(geom: CyclingGeometry, crank_deg, trunk_recline_deg: float = 
     exact from the leg Jacobian), ``knee_x, knee_y``, ``pedal_x, pedal_y`` and ``valid``
     (pedal within reach). Raises ``ValueError`` if the pedal is out of reach anywhere.
     """
-    phi = np.deg2rad(np.asarray(crank_deg, dtype=float))
-    lt, ls, lc = geom.thigh_length_m, geom.shank_length_m, geom.crank_length_m
-    px, py = lc * np.sin(phi), lc * np.cos(phi)
-    dx, dy = px - geom.hip_x_m, py - geom.hip_y_m
-    d = np.hypot(dx, dy)
-    cos_g = (lt**2 + d**2 - ls**2) / (2 * lt * d)
-    valid = np.abs(cos_g) <= 1.0
-    if not np.all(valid):
+    leg = leg_closed_form(geom.thigh_length_m, geom.shank_length_m, geom.crank_length_m,
+                          geom.hip_x_m, geom.hip_y_m, crank_deg)
+    if not np.all(leg["valid"]):
         raise ValueError("pedal out of reach of the leg for some crank angles: check the geometry")
-    gamma = np.arccos(cos_g)
-    alpha_t = np.arctan2(dy, dx) + gamma          # thigh hip→knee, knee above the hip–pedal line
-    kx, ky = geom.hip_x_m + lt * np.cos(alpha_t), geom.hip_y_m + lt * np.sin(alpha_t)
-    alpha_s = np.arctan2(py - ky, px - kx)        # shank knee→pedal
-    # dq/dphi from J dq = dP: J = [[-lt sin a_t, -ls sin a_s], [lt cos a_t, ls cos a_s]]
-    j11, j12 = -lt * np.sin(alpha_t), -ls * np.sin(alpha_s)
-    j21, j22 = lt * np.cos(alpha_t), ls * np.cos(alpha_s)
-    det = j11 * j22 - j12 * j21
-    vx, vy = lc * np.cos(phi), -lc * np.sin(phi)
-    dat = (j22 * vx - j12 * vy) / det
-    das = (-j21 * vx + j11 * vy) / det
+    alpha_t, alpha_s, phi = leg["alpha_t"], leg["alpha_s"], leg["phi"]
     knee = np.mod(alpha_t - alpha_s + np.pi, 2 * np.pi) - np.pi      # flexion: thigh dir − shank dir
     return {
         "theta_t": np.mod(alpha_t + np.pi, 2 * np.pi), "theta_s": np.mod(alpha_s + np.pi, 2 * np.pi),
         "theta_c": phi - np.pi / 2, "alpha_t": alpha_t, "alpha_s": alpha_s,
         "knee_flexion_deg": np.rad2deg(knee), "hip_flexion_deg": 90.0 + np.rad2deg(alpha_t) - trunk_recline_deg,
-        "dknee_dphi": dat - das, "dhip_dphi": dat,
-        "knee_x": kx, "knee_y": ky, "pedal_x": px, "pedal_y": py, "valid": valid,
+        "dknee_dphi": leg["dq_t"] - leg["dq_s"], "dhip_dphi": leg["dq_t"],
+        "knee_x": leg["knee_x"], "knee_y": leg["knee_y"], "pedal_x": leg["pedal_x"],
+        "pedal_y": leg["pedal_y"], "valid": leg["valid"],
     }
 
 

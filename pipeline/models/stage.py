@@ -80,16 +80,23 @@ def qa_for(out: dict, inputs: dict) -> list[dict]:
     return rows
 
 
-def run(ctx: Context) -> dict[str, pd.DataFrame]:
-    names = ("biodex_torque_angle", "biodex_isokinetic", "cycling_profiles")
-    inputs = {n: ctx.tables.get(n) for n in names}
-    tables = dict(inputs)
-    tables["cycling_profiles"] = _with_trial_geometry(inputs["cycling_profiles"], ctx.study.trials)
-    out = compare_all(tables, ctx.study.subjects)
-    qa = qa_rows(qa_for(out, inputs))
+INPUTS = ("biodex_torque_angle", "biodex_isokinetic", "cycling_profiles")
+
+
+def compute(tables: dict, study) -> dict[str, pd.DataFrame]:
+    """The stage's tables (and ``qa``) from the Biodex and cycling tables in ``tables``; what
+    ``nmes run`` writes and ``nmes model compare`` rewrites."""
+    inputs = {n: tables.get(n) for n in INPUTS}
+    given = dict(inputs)
+    given["cycling_profiles"] = _with_trial_geometry(inputs["cycling_profiles"], study.trials)
+    out = compare_all(given, study.subjects)
     result = {k: v for k, v in out.items() if not k.startswith("_")}
-    result["qa"] = qa
+    result["qa"] = qa_rows(qa_for(out, inputs))
     return result
+
+
+def run(ctx: Context) -> dict[str, pd.DataFrame]:
+    return compute(ctx.tables, ctx.study)
 
 
 STAGE = Stage(name="model", requires=(), provides=PROVIDES, run=run)

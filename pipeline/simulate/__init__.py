@@ -92,8 +92,16 @@ column); the pipeline reads it only in `nmes validate`.
 
 
 def simulate_study(out_dir: Path, n_subjects: int | None = None, seed: int = 0,
-                   scale: str = "small", compress: bool = True) -> Path:
-    """Write a simulated raw study to ``out_dir`` and return it."""
+                   scale: str = "small", compress: bool = True, noise_scale: float = 1.0,
+                   passive_drift_scale: float = 1.0) -> Path:
+    """Write a simulated raw study to ``out_dir`` and return it.
+
+    ``noise_scale`` multiplies every white measurement noise (Biodex torque, angle, current and
+    voltage; pedal forces and potentiometers). The random draws are the same at any scale, so a
+    study simulated at 0 is the same study as at 1 without that noise: mains hum, spikes, dropped
+    packets, stalls, calibration errors and quantisation are unchanged. ``passive_drift_scale``
+    likewise multiplies the cyclists' trial-to-trial passive drift (the subject moving in the
+    chair, 003 §4.4.3). Both at 0 give an idealised study that isolates the pipeline's own error."""
     from . import biodex, cycling  # imported here: they import this package's common module
 
     if scale not in SCALES:
@@ -101,15 +109,20 @@ def simulate_study(out_dir: Path, n_subjects: int | None = None, seed: int = 0,
     n_subjects = DEFAULT_SUBJECTS[scale] if n_subjects is None else int(n_subjects)
     if n_subjects < 1:
         raise ValueError("at least one subject is needed")
+    for name, value in (("noise_scale", noise_scale), ("passive_drift_scale", passive_drift_scale)):
+        if not value >= 0:
+            raise ValueError(f"{name} must be 0 or more, not {value!r}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     subjects = make_subjects(n_subjects, seed)
     result = SimOutput()
     for spec in subjects:
         result.extend(biodex.simulate_subject(
-            spec, protocol_rng(seed, spec.index, PROTOCOL_BIODEX), out_dir, scale, compress))
+            spec, protocol_rng(seed, spec.index, PROTOCOL_BIODEX), out_dir, scale, compress,
+            noise_scale=noise_scale))
         result.extend(cycling.simulate_subject(
-            spec, protocol_rng(seed, spec.index, PROTOCOL_CYCLING), out_dir, scale, compress))
+            spec, protocol_rng(seed, spec.index, PROTOCOL_CYCLING), out_dir, scale, compress,
+            noise_scale=noise_scale, passive_drift_scale=passive_drift_scale))
 
     pd.DataFrame([s.row() for s in subjects]).to_csv(out_dir / "subjects.csv", index=False)
     trials = pd.DataFrame(result.trials)
@@ -123,9 +136,12 @@ def simulate_study(out_dir: Path, n_subjects: int | None = None, seed: int = 0,
     (out_dir / "study.toml").write_text(
         STUDY_TOML.format(seed=seed, scale=scale, n=n_subjects))
 
+    options = {"noise_scale": noise_scale, "passive_drift_scale": passive_drift_scale}
     (out_dir / "README.md").write_text(README.format(
         seed=seed, scale=scale, n=n_subjects,
-        compress="" if compress else " --no-compress", trials=len(trials)))
+        compress=("" if compress else " --no-compress")
+        + "".join(f" --{k.replace('_', '-')} {v:g}" for k, v in options.items() if v != 1.0),
+        trials=len(trials)))
 
     truth_dir = out_dir / "truth"
     truth_dir.mkdir(exist_ok=True)
@@ -136,5 +152,6 @@ def simulate_study(out_dir: Path, n_subjects: int | None = None, seed: int = 0,
         tables[name] = {"rows": len(frame), "columns": list(frame.columns)}
     manifest = {"seed": seed, "scale": scale, "subjects": n_subjects,
                 "compress": compress, "tables": tables}
+    manifest.update({k: v for k, v in options.items() if v != 1.0})
     (truth_dir / "manifest.json").write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     return out_dir

@@ -854,6 +854,14 @@ def draw_day(rng: np.random.Generator, hum: bool | None = None) -> SessionDay:
                       torque_noise_nm=rng.uniform(0.08, 0.12))
 
 
+def scale_noise(day: SessionDay, factor: float) -> SessionDay:
+    """The day with its white-noise SDs multiplied by ``factor`` (hum and spikes unchanged)."""
+    return replace(day, torque_noise_nm=day.torque_noise_nm * factor,
+                   angle_noise_deg=day.angle_noise_deg * factor,
+                   current_noise_ma=day.current_noise_ma * factor,
+                   voltage_noise_v=day.voltage_noise_v * factor)
+
+
 def measure(signals: TrialSignals, plan: TrialPlan, cal: SessionCalibration, day: SessionDay,
             rng: np.random.Generator) -> tuple[np.ndarray, list[dict]]:
     """Add noise, hum and the odd spike; quantise through the transducers to 12-bit counts.
@@ -1167,14 +1175,18 @@ def calibration_truth(subject: str, session: str, cal: SessionCalibration,
 
 
 def simulate_subject(spec: SubjectSpec, rng: np.random.Generator, out_dir: Path, scale: str,
-                     compress: bool, torque_model: TorqueModel | None = None) -> SimOutput:
-    """Write one subject's three Biodex sessions; return trials.csv rows and ``biodex_*`` truth."""
+                     compress: bool, torque_model: TorqueModel | None = None,
+                     noise_scale: float = 1.0) -> SimOutput:
+    """Write one subject's three Biodex sessions; return trials.csv rows and ``biodex_*`` truth.
+
+    ``noise_scale`` multiplies the days' white torque, angle, current and voltage noise."""
     out_dir = Path(out_dir)
     p = draw_subject(spec, rng)
     cal_iso = draw_calibration(rng, poor=(spec.index, "isometric") == POOR_CALIBRATION)
     cal_isok = draw_calibration(rng, poor=(spec.index, "isokinetic") == POOR_CALIBRATION)
-    day_iso = draw_day(rng)
-    day_isok = draw_day(rng, hum=True if spec.index == 0 else None)  # the study always has hum
+    day_iso = scale_noise(draw_day(rng), noise_scale)
+    day_isok = scale_noise(draw_day(rng, hum=True if spec.index == 0 else None),  # the study always has hum
+                           noise_scale)
     # The fatigue protocol followed the isometric session on the same day (003 §4.3.4).
     cals = {"isometric": cal_iso, "fatigue": cal_iso, "isokinetic": cal_isok}
     days = {"isometric": day_iso, "fatigue": day_iso, "isokinetic": day_isok}

@@ -131,34 +131,19 @@ def leg_kinematics(geom: LegGeometry, crank_deg) -> dict[str, np.ndarray]:
     ``alpha_t, alpha_s`` (rad), ``knee_flexion_deg``, ``hip_flexion_deg``, ``pedal_abs_deg`` (p),
     ``j11, j12, j21, j22`` (``dP/dq``, m), ``dq_t, dq_s`` (``dq/dphi``, rad/rad), ``valid``.
     """
-    phi = np.deg2rad(np.asarray(crank_deg, dtype=float))
-    lt, ls, lc = geom.thigh_m, geom.shank_m, geom.crank_m
-    px, py = lc * np.sin(phi), lc * np.cos(phi)
-    dx, dy = px - geom.hip_x_m, py - geom.hip_y_m
-    d = np.hypot(dx, dy)
-    cos_g = (lt**2 + d**2 - ls**2) / (2 * lt * d)
-    valid = np.abs(cos_g) <= 1.0
-    gamma = np.arccos(np.clip(cos_g, -1.0, 1.0))
-    alpha_t = np.arctan2(dy, dx) + gamma               # rotate towards "up": knee above hip–pedal line
-    kx = geom.hip_x_m + lt * np.cos(alpha_t)
-    ky = geom.hip_y_m + lt * np.sin(alpha_t)
-    alpha_s = np.arctan2(py - ky, px - kx)
-    j11, j12 = -lt * np.sin(alpha_t), -ls * np.sin(alpha_s)
-    j21, j22 = lt * np.cos(alpha_t), ls * np.cos(alpha_s)
-    det = j11 * j22 - j12 * j21
-    # dP/dphi = l_c (cos phi, -sin phi) = J dq/dphi  →  dq/dphi = J^-1 dP/dphi (exact).
-    vx, vy = lc * np.cos(phi), -lc * np.sin(phi)
-    with np.errstate(divide="ignore", invalid="ignore"):   # singular only with the knee straight
-        dq_t = (j22 * vx - j12 * vy) / det
-        dq_s = (-j21 * vx + j11 * vy) / det
+    from ..models.cycling import leg_closed_form      # the model's leg, unreachable positions masked
+
+    leg = leg_closed_form(geom.thigh_m, geom.shank_m, geom.crank_m, geom.hip_x_m, geom.hip_y_m,
+                          crank_deg)
+    alpha_t, alpha_s = leg["alpha_t"], leg["alpha_s"]
     knee = np.rad2deg(np.mod(alpha_t - alpha_s + np.pi, 2 * np.pi) - np.pi)
     hip = 90.0 + np.rad2deg(alpha_t) - geom.trunk_recline_deg
     # Toe direction = shank direction rotated by (90° − plantarflexion); p positive = toe down.
     pedal_abs = -(np.rad2deg(alpha_s) + 90.0 - geom.foot_plantarflexion_deg)
     pedal_abs = np.mod(pedal_abs + 180.0, 360.0) - 180.0
     return {"alpha_t": alpha_t, "alpha_s": alpha_s, "knee_flexion_deg": knee,
-            "hip_flexion_deg": hip, "pedal_abs_deg": pedal_abs, "j11": j11, "j12": j12,
-            "j21": j21, "j22": j22, "dq_t": dq_t, "dq_s": dq_s, "valid": valid}
+            "hip_flexion_deg": hip, "pedal_abs_deg": pedal_abs,
+            **{k: leg[k] for k in ("j11", "j12", "j21", "j22", "dq_t", "dq_s", "valid")}}
 
 
 def min_knee_flexion_deg(geom: LegGeometry) -> float:
@@ -1354,11 +1339,14 @@ def _add_calibration(table: CalibrationTable, channel: str, tr: Transducer, know
 
 
 def simulate_subject(spec: SubjectSpec, rng: np.random.Generator, out_dir: Path, scale: str,
-                     compress: bool, muscle_model: str = DEFAULT_MUSCLE_MODEL) -> SimOutput:
+                     compress: bool, muscle_model: str = DEFAULT_MUSCLE_MODEL,
+                     noise_scale: float = 1.0, passive_drift_scale: float = 1.0) -> SimOutput:
     """Simulate and write the three cycling sessions of one subject (see module docstring).
 
     ``muscle_model``: ``"hill"`` (default, the bundled muscle model) or ``"static"``; the random
-    draws are the same for both, so the two differ only in the muscles' force."""
+    draws are the same for both, so the two differ only in the muscles' force. ``noise_scale``
+    multiplies the white noise on the pedal forces and potentiometers, ``passive_drift_scale`` the
+    trial-to-trial wander of the passive leg (same draws at any scale)."""
     _check_model(muscle_model)
     out = SimOutput()
     out_dir = Path(out_dir)
@@ -1370,7 +1358,8 @@ def simulate_subject(spec: SubjectSpec, rng: np.random.Generator, out_dir: Path,
     passive_r0, passive_l0 = _passive(rng, spec, geom0), _passive(rng, spec, geom0)
     ref_current = {m: float(min(140, 5 * round(rng.uniform(95, 140) / 5))) for m in MUSCLES}
     passive_method = "trial" if spec.index < 2 else "last_revolution"   # 003 §4.4.4
-    drift_sd = 1.0 if spec.index == 1 else 0.3   # "one subject in particular": the second
+    # "one subject in particular": the second
+    drift_sd = (1.0 if spec.index == 1 else 0.3) * passive_drift_scale
 
     # mains hum on one or two of the three days (seed 003 §4.3.6 note 2: "on a few testing days")
     hum_days = set(rng.choice(SESSIONS, size=int(rng.integers(1, 3)), replace=False))
@@ -1504,7 +1493,9 @@ def simulate_subject(spec: SubjectSpec, rng: np.random.Generator, out_dir: Path,
                 fatigue=fat, drop_prob=float(rng.uniform(0.002, 0.012)), stall_at_c1_s=stall,
                 stall_ms=float(rng.uniform(100, 200)), hum_amplitude_v=hum,
                 n_spikes=int(rng.integers(1, 3)) if rng.random() < 0.15 else 0,
-                extra=extra, muscle_model=muscle_model, **levels)
+                extra=extra, muscle_model=muscle_model,
+                force_noise_v=TrialSpec.force_noise_v * noise_scale,
+                pot_noise_v=TrialSpec.pot_noise_v * noise_scale, **levels)
             res = simulate_trial(tspec, rng)
             file_c2, file_c1 = write_trial(res, out_dir, compress)
             row = trial_row(subject=spec.subject, session=session, trial=n, file=file_c2,

@@ -10,7 +10,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
-import pandas as pd
 
 INPUT_TABLES = ("biodex_isokinetic", "biodex_fatigue", "biodex_contractions", "cycling_trials",
                 "cycling_profiles", "model_cycling_profiles", "models_cycling_profiles",
@@ -19,23 +18,14 @@ INPUT_TABLES = ("biodex_isokinetic", "biodex_fatigue", "biodex_contractions", "c
 
 def run_on_processed(processed: Path, settings=None) -> dict:
     """Recompute and write the stats tables in ``processed`` (one study's folder)."""
-    from ..runner import qa_rows
-    from ..tables import read_table, write_json, write_table
+    from ..runner import rewrite_stage_tables
+    from ..tables import read_table, write_json
     from .stage import compute, stats_json
 
     tables = {n: t for n in INPUT_TABLES if (t := read_table(processed, n)) is not None}
     out = compute(tables, settings)
-    qa_new = out.pop("qa")
-    for name, frame in out.items():
-        write_table(processed, name, frame)
-    qa = read_table(processed, "qa")
-    if qa is not None and "stage" in qa.columns:
-        qa = qa[qa["stage"] != "stats"]
-        parts = [p for p in (qa, qa_new) if len(p)]
-        qa = pd.concat(parts, ignore_index=True) if parts else qa_rows([])
-    else:
-        qa = qa_new
-    write_table(processed, "qa", qa)
+    rewrite_stage_tables(processed, "stats", out)
+    out.pop("qa")
     write_json(processed / "stats.json", stats_json(out, settings))
     return out
 

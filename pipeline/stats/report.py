@@ -64,7 +64,8 @@ def peak_figure(peaks: pd.DataFrame, points: pd.DataFrame):
             else:
                 ax.text(0.02, 0.92, r["status"], transform=ax.transAxes, fontsize=8,
                         color="#c00000")
-            ax.legend(fontsize=6, loc="lower center")
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=6, loc="lower center")
     fig.tight_layout()
     return fig
 
