@@ -7,7 +7,8 @@ Tables written:
 * ``signal_previews`` — for the first readable trial of each subject × session, every calibrated
   channel decimated to at most :data:`PREVIEW_POINTS` points (long format), so that the report can
   draw raw signals while reading only ``processed/``.
-* ``qa`` rows — read failures, calibration R² against the lab's floors, A/D saturation.
+* ``qa`` rows — read failures, calibration R² against the lab's floors, A/D saturation,
+  recordings that look cut short (:func:`pipeline.qa.duration_checks`).
 """
 
 from __future__ import annotations
@@ -113,6 +114,7 @@ def run(ctx: Context) -> dict[str, pd.DataFrame]:
         if column in inventory:
             inventory[column] = inventory[column].astype("Int64")
     inventory = carry_trial_columns(inventory, study.trials)
+    qa_list += qa.duration_checks(inventory, study.settings.qa)
     preview = (pd.concat(previews, ignore_index=True) if previews else pd.DataFrame(
         columns=["trial_id", "subject", "session", "computer", "channel", "unit", "time_s",
                  "value"]))

@@ -139,8 +139,9 @@ class FilterSettings:
                                       doc='cut-off in Hz, or "residual" for residual analysis')
     mains_hz: float = _setting(50.0, minimum=1.0, doc="mains frequency removed first")
     spike_threshold_mad: float = _setting(
-        10.0, minimum=2.0, doc="force samples this many robust SDs off their 5-sample running "
-                               "median are spikes, replaced by interpolation before filtering")
+        10.0, minimum=2.0, doc="pedal-force and Biodex torque samples this many robust SDs off "
+                               "their 5-sample running median are spikes, replaced by "
+                               "interpolation before filtering")
     hum_threshold_n: float = _setting(
         0.5, minimum=0.0, doc="cycling: mains hum on a pedal force channel above this "
                               "amplitude (N) is reported in QA (it is always notched out)")
@@ -157,6 +158,13 @@ class QASettings:
     calibration_r2_pedal: float = _setting(0.99, minimum=0.0, maximum=1.0,
                                            doc="pedal-force calibration R² at least")
     max_sync_residual_ms: float = _setting(5.0, minimum=0.0, doc="RMS pairing residual at most")
+    max_computer_mismatch_s: float = _setting(
+        1.5, minimum=0.0, doc="cycling: Computer 2's recording and Computer 1's log differ in "
+                              "length by at most this (each computer is started by hand)")
+    min_duration_fraction: float = _setting(
+        0.5, minimum=0.0, maximum=1.0,
+        doc="a recording shorter than this fraction of the median of its session's like trials "
+            "(same active, angle_deg, velocity_dps; at least 3) is flagged as possibly cut short")
 
 
 @dataclass(frozen=True)

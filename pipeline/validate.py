@@ -135,6 +135,13 @@ def validate_biodex(processed: Path, truth_dir: Path) -> list[dict]:
         t = trials.astype({"trial": int}).merge(truth_trials, on=KEYS, suffixes=("", "_true"))
         rows.append(error_row("current_deviation_pct", "%", t["current_deviation_pct"],
                               t["current_deviation_pct_true"]))
+        spikes_file = truth_dir / "biodex_spikes.parquet"
+        if spikes_file.is_file() and "torque_spikes" in trials.columns:
+            true_spikes = pd.read_parquet(spikes_file).groupby(KEYS).size()
+            n_true = t.set_index(KEYS).index.map(lambda k: int(true_spikes.get(k, 0)))
+            rows.append(set_row("trials with a torque spike",
+                                set(t.loc[t["torque_spikes"] > 0, "trial_id"]),
+                                set(t.loc[np.asarray(n_true) > 0, "trial_id"])))
     late = set(map(tuple, dyn.loc[~dyn["lead_ge_300ms"] | ~dyn["stim_on_through_window"],
                                   KEYS + ["contraction"]].values.tolist()))
     flagged = set(map(tuple, dyn.loc[dyn["contraction_flags"].str.contains(

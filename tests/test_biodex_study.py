@@ -87,3 +87,16 @@ def test_late_contractions_excluded_with_reason(tables, truth):
     assert reasons.str.contains("biodex.min_stim_lead_ms|not on through|deviates").all()
     own = dyn.loc[~late, "contraction_flags"]
     assert not own.str.contains("began").any()
+
+
+def test_torque_spikes_found_exactly(tables, simulated_study):
+    """The simulator's single-sample torque spikes (truth/biodex_spikes) are the ones replaced,
+    each reported in QA."""
+    spikes = pd.read_parquet(simulated_study / "truth" / "biodex_spikes.parquet")
+    expected = spikes.groupby(KEYS).size()
+    t = tables["biodex_trials"].astype({"trial": int}).set_index(KEYS)
+    found = t.loc[t["torque_spikes"] > 0, "torque_spikes"]
+    assert len(expected) > 0
+    assert found.sort_index().to_dict() == expected.sort_index().to_dict()
+    qa = tables["qa"]
+    assert (qa["check"] == "spikes_torque").sum() == len(expected)

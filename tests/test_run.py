@@ -220,3 +220,33 @@ def test_interrupted_run_keeps_the_previous_complete_folder(tiny_study, tmp_path
     assert result.exit_code != 0 and "Aborted" in result.output
     assert tree_digest(tmp_path / "processed") == before
     assert [p.name for p in (tmp_path / "processed").iterdir()] == ["tiny"]
+
+
+def test_a_cut_short_cycling_file_is_flagged(tiny_study, tmp_path):
+    c2 = tiny_study / "S01" / "cyc_1.ads"
+    lines = c2.read_text().splitlines()
+    header = [line for line in lines if line.startswith(";")]
+    c2.write_text("\n".join(header + lines[len(header):len(header) + 50]) + "\n")  # 0.2 of 2 s
+    run_cli(["run", str(tiny_study), "--quiet"], tmp_path)
+    qa = pd.read_parquet(tmp_path / "processed" / "tiny" / "qa.parquet")
+    flagged = qa[qa["check"] == "recording_lengths"]
+    assert flagged["trial_id"].tolist() == ["S01/cycling2/1"]
+    assert flagged["status"].tolist() == ["warn"]
+    assert "Computer 2's recording is 1.7 s shorter" in flagged["message"].iloc[0]
+
+
+def test_duration_check_against_like_trials():
+    from pipeline.qa import duration_checks
+    from pipeline.study import Settings
+
+    def row(trial, duration, active=1, angle=60.0):
+        return {"trial_id": f"S01/isometric/{trial}", "subject": "S01", "session": "isometric",
+                "trial": trial, "read_status": "ok", "duration_s": duration, "active": active,
+                "angle_deg": angle, "velocity_dps": 0.0}
+
+    inv = pd.DataFrame([row(1, 12.0), row(2, 12.1), row(3, 11.9), row(4, 5.0),
+                        row(5, 3.0, active=0), row(6, 12.0, active=0),       # only two like it
+                        row(7, 12.0, angle=30.0)])
+    rows = duration_checks(inv, Settings().qa)
+    assert [r["trial_id"] for r in rows] == ["S01/isometric/4"]
+    assert rows[0]["limit"] == pytest.approx(0.5 * 11.95)      # half the median of the four

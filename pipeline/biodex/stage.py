@@ -2,7 +2,8 @@
 
 003 §4.3.6–4.3.7 and 000 §3, per subject:
 
-1. each trial's torque is cleared of mains hum where there is some (a notch, reported in QA);
+1. each trial's torque is cleared of mains hum where there is some (a notch, reported in QA)
+   and of single-sample spikes (replaced by interpolation, reported in QA);
 2. stimulation events come from the current monitor (:mod:`.events`);
 3. weight torque: isometric, the mean torque of the passive trial at that angle; isokinetic, the fit
    ``a + b·cos θ`` to the passive 10 °/s trial (:mod:`.isokinetic`);
@@ -25,7 +26,7 @@ import pandas as pd
 
 from ..io import RawFormatError
 from ..runner import Context, Stage, carry_trial_columns, qa_rows
-from ..signal import butterworth_zero_lag, mains_amplitude, remove_mains
+from ..signal import butterworth_zero_lag, despike, mains_amplitude, remove_mains
 from ..study import BIODEX_SESSIONS, BiodexSettings
 from .events import stimulation_events
 from .isokinetic import (WeightFit, extension_velocity_dps, fit_weight, movement_phases,
@@ -48,6 +49,7 @@ class PreparedTrial:
     rate_hz: float
     hum_nm: float
     events: pd.DataFrame
+    torque_spikes: int = 0
     ext_velocity_dps: np.ndarray | None = None
     qa: list[dict] = field(default_factory=list)
 
@@ -61,9 +63,11 @@ def _where(row: pd.Series) -> dict:
     return {k: row[k] for k in TRIAL_KEYS} | {"stage": "biodex"}
 
 
-def prepare_trial(row: pd.Series, recording, settings: BiodexSettings, mains_hz: float
-                  ) -> PreparedTrial:
-    """Signals of one trial ready for analysis (hum removed from torque and angle if present)."""
+def prepare_trial(row: pd.Series, recording, settings: BiodexSettings, mains_hz: float,
+                  spike_threshold_mad: float = 10.0) -> PreparedTrial:
+    """Signals of one trial ready for analysis: hum removed from torque and angle if present,
+    then torque spikes (``filter.spike_threshold_mad``; after the notch, so that hum does not
+    widen the robust scale)."""
     rec = recording
     for channel in ("torque", "current", "angle"):
         if channel not in rec.channels:
@@ -85,10 +89,16 @@ def prepare_trial(row: pd.Series, recording, settings: BiodexSettings, mains_hz:
             "limit": settings.hum_threshold_nm,
             "message": f"{mains_hz:g} Hz hum of {hum:.2f} N·m on torque, removed by a notch "
                        "filter before analysis"})
+    torque, n_spikes = despike(torque, spike_threshold_mad)
+    if n_spikes:
+        qa.append(_where(row) | {
+            "check": "spikes_torque", "status": "warn", "value": float(n_spikes), "limit": 0.0,
+            "message": f"{n_spikes} spike sample(s) on torque replaced by interpolation"})
     current = rec.data["current"].to_numpy()
     events = stimulation_events(t, current, settings.current_threshold_ma,
                                 settings.current_rise_ma)
-    prepared = PreparedTrial(row, t, torque, angle, current, fs, hum, events, qa=qa)
+    prepared = PreparedTrial(row, t, torque, angle, current, fs, hum, events,
+                             torque_spikes=n_spikes, qa=qa)
     if prepared.isokinetic:
         prepared.ext_velocity_dps = extension_velocity_dps(t, angle)
     return prepared
@@ -311,7 +321,8 @@ def run(ctx: Context) -> dict[str, pd.DataFrame]:
                 continue
             try:
                 prepared.append(prepare_trial(row, ctx.recordings(row)["main"], settings,
-                                              study.settings.filter.mains_hz))
+                                              study.settings.filter.mains_hz,
+                                              study.settings.filter.spike_threshold_mad))
             except RawFormatError as exc:
                 ctx.report_failure(row["trial_id"], str(exc))
                 qa.append(_where(row) | {"check": "read", "status": "fail",
@@ -394,6 +405,7 @@ def _trial_row(p: PreparedTrial, own: pd.DataFrame) -> dict:
     row.update(active=int(p.row["active"]), angle_deg=p.row["angle_deg"],
                velocity_dps=p.row["velocity_dps"], rate_hz=p.rate_hz,
                knee_angle_mean_deg=float(np.mean(p.knee_deg)), hum_nm=p.hum_nm,
+               torque_spikes=p.torque_spikes,
                n_contractions=len(p.events),
                reference_current_ma=p.row["reference_current_ma"],
                current_ma=float(p.events["current_ma"].mean()) if len(p.events) else np.nan,
@@ -530,7 +542,8 @@ def inspect_trial(ctx: Context, trial_id: str) -> tuple[pd.DataFrame, pd.DataFra
                             & trials["session"].isin(BIODEX_SESSIONS)]
     settings = study.settings.biodex
     prepared = [prepare_trial(r, ctx.recordings(r)["main"], settings,
-                              study.settings.filter.mains_hz)
+                              study.settings.filter.mains_hz,
+                              study.settings.filter.spike_threshold_mad)
                 for _, r in subject_trials.iterrows()]
     rows, _, _ = analyse_subject(prepared, settings, [])
     contractions = pd.DataFrame(rows)
