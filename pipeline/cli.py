@@ -79,14 +79,33 @@ def run(study_dir: Path, processed_root: Path, reports_root: Path, quiet: bool):
 @main.command()
 @click.argument("study_dir", type=click.Path(file_okay=False, path_type=Path),
                 default=Path("raw/example"))
-def check(study_dir: Path):
+@click.option("--read", "read_files", is_flag=True,
+              help="Also read every recording and calibration table (nmes run's reading stage "
+                   "and its checks; nothing is written).")
+def check(study_dir: Path, read_files: bool):
     """Validate STUDY_DIR's settings and tables and list every problem found."""
     study = _load_or_exit(study_dir)
     for problem in study.problems:
         click.echo(f"nmes: {study_dir}/{problem}", err=True)
     n_bad = int((~study.trials["valid"]).sum())
-    click.echo(f"{study.name}: {len(study.trials)} trials, {len(study.subjects)} subjects, "
+    summary = (f"{study.name}: {len(study.trials)} trials, {len(study.subjects)} subjects, "
                f"{n_bad} trial(s) set aside")
+    if read_files:
+        from . import inventory
+        from .runner import Context
+
+        ctx = Context(study=study, progress=True)
+        qa = inventory.run(ctx)["qa"]          # read failures are printed as they happen
+        shown = qa[qa["status"].isin(["warn", "fail"])
+                   & ~qa["check"].isin(["trial_row", "read"])]
+        for _, r in shown.iterrows():
+            where = r["trial_id"] if isinstance(r["trial_id"], str) and r["trial_id"] else \
+                f"{r['subject']}/{r['session']}"
+            click.echo(f"nmes: {where}: {r['status']}: {r['message']}", err=True)
+        summary += (f", {len(ctx.failed_trials)} unreadable, {len(shown)} warning(s) or "
+                    "failed check(s) on reading")
+        n_bad += len(ctx.failed_trials)
+    click.echo(summary)
     sys.exit(EXIT_TRIAL_FAILED if n_bad else 0)
 
 

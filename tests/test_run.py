@@ -123,6 +123,21 @@ def test_check_and_settings_commands(tiny_study, tmp_path):
     assert "[biodex]" in result.output and "current_threshold_ma = 5.0" in result.output
 
 
+def test_check_read_opens_every_file_and_writes_nothing(tiny_study, tmp_path):
+    before = tree_digest(tiny_study)
+    result = run_cli(["check", str(tiny_study), "--read"], tmp_path)
+    assert result.exit_code == 0 and "0 unreadable" in result.output
+    bad = tiny_study / "S01" / "iso_2.ads.gz"
+    text = gzip.decompress(bad.read_bytes()).decode().splitlines()
+    text[20] = "12 34"                      # line 21: two values where four are expected
+    bad.write_bytes(gzip.compress(("\n".join(text) + "\n").encode()))
+    result = run_cli(["check", str(tiny_study), "--read"], tmp_path)
+    assert result.exit_code == 1 and "1 unreadable" in result.output
+    assert "nmes: S01/isometric/2: S01/iso_2.ads.gz, line 21: has 2 values" in result.stderr
+    assert not (tmp_path / "processed").exists() and not (tmp_path / "reports").exists()
+    assert tree_digest(tiny_study).keys() == before.keys()
+
+
 def test_atomic_write_keeps_old_table_when_interrupted(tmp_path, monkeypatch):
     frame = pd.DataFrame({"a": [1, 2]})
     write_table(tmp_path, "t", frame)

@@ -206,8 +206,8 @@ def test_peak_exact_for_noise_free_data_and_unwrapping():
         off = rng.permutation(np.arange(-25, 26, 5))
         x = (355 + off) % 360
         u = unwrap_deg(x, 355.0)[0]
-        t = 10 + np.arange(x.size)
-        p = (c - 0.002 * (u - 355) ** 2) * np.exp(d * t)
+        t = 10 + np.arange(x.size)      # the day's trial numbers; the model counts from the first
+        p = (c - 0.002 * (u - 355) ** 2) * np.exp(d * (t - t[0]))
         frames.append(_sweep_frame(x, p, t, f"S{s}/cycling2", f"S{s}"))
     f = pd.concat(frames, ignore_index=True)
     row, terms, points = peak_regression(f, muscle="hamstrings", sweep="onset")

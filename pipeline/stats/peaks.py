@@ -28,6 +28,12 @@ are well conditioned; a, b and their covariance are transformed back exactly. An
 unwrapped before fitting (onsets near TDC: 350° and 5° are 15° apart): each regression's angles
 are put within ±180° of their circular mean. A subject-day with fewer than
 ``min_trials_for_fatigue`` trials in the sweep gets no d_i of its own (d_i = 0, reported).
+"trial" is counted from the subject-day's first trial of the sweep (0, 1, 2, …), so c_i and the
+shared a, b describe the curve at the start of each sweep: with the day's own trial numbers a
+late sweep (the gluteals, trials 60–90) multiplies its quadratic by e^(d_i·80), which both
+extrapolates a and b back to trial 0 and is ill-conditioned (a subject-day was once fitted by
+e^(d_i·trial) → 0 with every prediction 0). The peak angle −a/(2b) does not depend on where the
+count starts when there is one subject-day; with several it weights each at its sweep's start.
 """
 
 from __future__ import annotations
@@ -156,9 +162,13 @@ def fit_eq_4443(angle_deg, power_w, trial, group, *, form: str = "multiplicative
     bootstrap warm-starts from the full fit); otherwise a linear least-squares start."""
     x, ctr = unwrap_deg(angle_deg, centre)
     y = np.asarray(power_w, dtype=float)
-    t = np.asarray(trial, dtype=float)
     labels, gidx = np.unique(np.asarray(group).astype(str), return_inverse=True)
     G = labels.size
+    # trials counted from each subject-day's first trial of the sweep (see the module notes)
+    t = np.asarray(trial, dtype=float)
+    first = np.full(G, np.inf)
+    np.minimum.at(first, gidx, t)
+    t = t - first[gidx]
     counts = np.bincount(gidx, minlength=G)
     fatigue = np.flatnonzero(counts >= max(int(min_trials_for_fatigue), 2))
     x0 = float(x.mean())
@@ -203,7 +213,7 @@ def fit_eq_4443(angle_deg, power_w, trial, group, *, form: str = "multiplicative
             "se_d": np.array([se[2 + G + model.dpos[k]] if model.dpos[k] >= 0 else math.nan
                               for k in range(G)]),
             "fatigue": model.dpos >= 0, "labels": labels, "gidx": gidx, "counts": counts,
-            "rss": rss, "dof": dof, "n": n, "p": model.p, "fitted": y - resid,
+            "rss": rss, "dof": dof, "n": n, "p": model.p, "fitted": y - resid, "t": t,
             "r2": 1 - rss / sst if sst > 0 else math.nan, "theta": popt, "pcov": pcov}
 
 
@@ -331,7 +341,7 @@ def peak_regression(frame: pd.DataFrame, *, muscle: str, sweep: str, scope: str 
                       "fatigue_fitted": bool(fit["fatigue"][k])})
     g = fit["gidx"]
     c, d = fit["c"], fit["d"]
-    t = frame["trial"].to_numpy(float)
+    t = fit["t"]
     y = frame["power_w"].to_numpy(float)
     cbar = float(np.mean(c))
     if form == "multiplicative":
