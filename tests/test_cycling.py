@@ -353,3 +353,30 @@ def test_noise_free_power_matches_truth_with_either_passive_method(muscle, onset
         # takes that as passive: measured up to 0.62 % (weak hamstrings, 0.95 W).
         limit = 0.005 if method == "trial" else 0.01
         assert tr_a.out["mean_power_w"] == pytest.approx(truth, rel=limit), method
+
+
+def test_mean_power_standard_error_matches_the_scatter_over_noise_draws():
+    """The per-trial SE of mean power (from the six revolutions' scatter and the passive
+    profile's) against the SD of the mean power over independent noise draws of the same trial."""
+    st = Settings()
+    powers = {"trial": [], "last_revolution": []}
+    ses = {"trial": [], "last_revolution": []}
+    for k in range(12):
+        res_p, tr_p, _ = _process(simc.default_trial_spec(muscle=None, trial=1), seed=100 + k)
+        res_a, tr_a, _ = _process(simc.default_trial_spec(trial=2), seed=200 + k)
+        synchronise_session([tr_p, tr_a], st)
+        for tr in (tr_p, tr_a):
+            merge_signals(tr, st, 0.145)
+        for method, passive in (("trial", passive_profile(tr_p, st)),
+                                ("last_revolution",
+                                 passive_profile(tr_a, st, last_revolution_mask(tr_a, st)))):
+            analyse_trial(tr_a, st, passive, "1", method, 0.145)
+            powers[method].append(tr_a.out["mean_power_w"] - res_a.truth["mean_power_w"])
+            ses[method].append(tr_a.out["mean_power_se_w"])
+    for method in powers:
+        sd = np.std(powers[method], ddof=1)
+        ratio = np.median(ses[method]) / sd
+        # 12 draws: the SD itself is known to about ±20 %; the SE from 6 revolutions to ±30 %
+        assert 0.6 < ratio < 1.6, (method, ratio, sd)
+    # one revolution of passive noise weighs more than a whole passive trial's
+    assert np.median(ses["last_revolution"]) > 1.5 * np.median(ses["trial"])

@@ -88,6 +88,26 @@ def revolution_window(crank_cum_deg, start_idx: int, n_revs: int) -> tuple[int, 
     return i0, i1
 
 
+def per_revolution_means(crank_cum_deg, values, i0: int, i1: int) -> np.ndarray:
+    """Mean of ``values`` over each complete revolution of samples ``[i0, i1)`` (equally spaced
+    samples, so the mean over a revolution's samples is its time average)."""
+    c = np.asarray(crank_cum_deg, dtype=float)[i0:i1]
+    k = np.floor((c - c[0]) / 360.0 + 1e-9).astype(int)
+    keep = (k >= 0) & np.isfinite(np.asarray(values, dtype=float)[i0:i1])
+    n = np.bincount(k[keep])
+    return np.bincount(k[keep], weights=np.asarray(values, dtype=float)[i0:i1][keep]) / n
+
+
+def successive_difference_sd(x) -> float:
+    """The SD of a series from its successive differences, ``√(Σ(x_{k+1} − x_k)² / 2(n − 1))``
+    (von Neumann): a slow trend such as fatigue barely enters it. NaN for fewer than 2 values."""
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    if x.size < 2:
+        return float("nan")
+    return float(np.sqrt(np.sum(np.diff(x) ** 2) / (2.0 * (x.size - 1))))
+
+
 def burst_angles(time_s, stim, crank_cum_deg, onset_set: float, offset_set: float):
     """Crank angles (deg from TDC) at Computer 1's stimulation switching packets (003 §4.4.4).
 

@@ -114,8 +114,10 @@ def cycling_section(tables: Tables) -> str | None:
     if len(sweeps):
         fig, axes = plt.subplots(1, 2, figsize=(9, 3))
         for muscle, g in sweeps.groupby("muscle"):
-            axes[0].plot(g["stim_on_deg"], g["mean_power_w"], "o", ms=3, label=muscle)
-            axes[1].plot(g["stim_off_deg"], g["mean_power_w"], "o", ms=3, label=muscle)
+            err = g["mean_power_ci95_w"] if "mean_power_ci95_w" in g else None
+            for ax, x in ((axes[0], g["stim_on_deg"]), (axes[1], g["stim_off_deg"])):
+                ax.errorbar(x, g["mean_power_w"], yerr=err, fmt="o", ms=3, elinewidth=0.5,
+                            label=muscle)
         axes[0].set_xlabel("measured onset angle [deg]", fontsize=8)
         axes[1].set_xlabel("measured offset angle [deg]", fontsize=8)
         for a in axes:
@@ -123,7 +125,9 @@ def cycling_section(tables: Tables) -> str | None:
             a.tick_params(labelsize=7)
             a.legend(fontsize=6)
         fig.tight_layout()
-        parts.append("<h3>Power against firing angles</h3>" + figure_html(fig, "power vs angles"))
+        parts.append("<h3>Power against firing angles</h3><p>Bars: each trial's 95 % interval "
+                     "of mean power from measurement noise (<code>mean_power_ci95_w</code>).</p>"
+                     + figure_html(fig, "power vs angles"))
     fatigue = tables.get("cycling_fatigue")
     if fatigue is not None and len(fatigue):
         fig, ax = plt.subplots(figsize=(6, 2.8))

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
+from scipy.stats import t as t_dist
 
 from ..io import RawFormatError
 from ..runner import Context, Stage, carry_trial_columns, qa_rows
@@ -292,10 +293,47 @@ def _sides(settings: Settings) -> tuple[str, str]:
 
 
 def passive_profile(tr: Trial, settings: Settings, mask=None) -> dict:
+    """Binned passive forces and torque of ``tr`` (all of it, or the samples in ``mask``), with
+    ``n_revolutions`` complete revolutions behind it and ``power_rev_sd_w``, the revolution-to-
+    revolution SD of the stimulated side's mean power over them (NaN from one revolution): what
+    its noise puts into a trial's mean power (:func:`power_standard_error`)."""
     a = tr.arrays
     values = {f"{q}_{s}": a[f"{q}_{s}_{u}"] for s in ("r", "l")
               for q, u in (("fx", "n"), ("fy", "n"), ("torque", "nm"))}
-    return kin.binned_mean(a["crank_deg"], values, settings.cycling.profile_bin_deg, mask)
+    profile = kin.binned_mean(a["crank_deg"], values, settings.cycling.profile_bin_deg, mask)
+    crank = a["crank_deg"]
+    use = np.flatnonzero(np.isfinite(crank) if mask is None else (mask & np.isfinite(crank)))
+    n_revs = int((crank[use[-1]] - crank[use[0]]) // 360.0) if use.size else 0
+    rev_sd = np.nan
+    if mask is None and n_revs >= 2:
+        win = kin.revolution_window(crank, int(use[0]), n_revs - 1)
+        if win is not None:
+            side = _sides(settings)[0]
+            power = a[f"torque_{side}_nm"] * np.deg2rad(a["omega_dps"])
+            rev_sd = kin.successive_difference_sd(kin.per_revolution_means(crank, power, *win))
+            n_revs -= 1                      # complete revolutions from the first TDC
+    profile.update(n_revolutions=max(n_revs, 1) if use.size else 0, power_rev_sd_w=rev_sd)
+    return profile
+
+
+def power_standard_error(rev_power_w: np.ndarray, passive: dict) -> float:
+    """Standard error of a trial's mean power from the scatter of its revolutions' mean powers.
+
+    The n power revolutions each carry measurement noise of SD σ (estimated from their
+    successive differences, so that fatigue's slow trend does not count); the passive profile
+    subtracted from all of them carries the noise of its own m revolutions, SD σ_p (a passive
+    trial's own scatter; for the trial's last revolution, σ_p = σ and m = 1):
+    SE = √(σ²/n + σ_p²/m). Not included: the subject moving between a passive trial and this
+    one, and muscle force not yet decayed in a last revolution."""
+    sigma = kin.successive_difference_sd(rev_power_w)
+    n = int(np.isfinite(rev_power_w).sum())
+    m = int(passive.get("n_revolutions", 0))
+    sigma_p = passive.get("power_rev_sd_w", np.nan)
+    if not np.isfinite(sigma_p):
+        sigma_p = sigma
+    if n < 2 or m < 1:
+        return float("nan")
+    return float(np.sqrt(sigma**2 / n + sigma_p**2 / m))
 
 
 def last_revolution_mask(tr: Trial, settings: Settings) -> np.ndarray | None:
@@ -359,7 +397,8 @@ def analyse_trial(tr: Trial, settings: Settings, passive: dict | None, passive_l
     profile = None
     if win is None:
         out.update(power_window_start_c2_s=np.nan, power_window_end_c2_s=np.nan,
-                   mean_power_w=np.nan, mean_power_other_side_w=np.nan,
+                   mean_power_w=np.nan, mean_power_se_w=np.nan, mean_power_ci95_w=np.nan,
+                   mean_power_other_side_w=np.nan,
                    mean_passive_power_w=np.nan, mean_gross_power_w=np.nan)
         why = ("no stimulation onset with crank data after it" if start is None else
                f"fewer than {cs.power_revolutions} complete revolutions after the first "
@@ -370,8 +409,13 @@ def analyse_trial(tr: Trial, settings: Settings, passive: dict | None, passive_l
         i0, i1 = win
         a["in_power_window"][i0:i1] = True
         w = omega[i0:i1]
+        rev_power = kin.per_revolution_means(crank, a["power_w"], i0, i1)
+        se = (power_standard_error(rev_power, passive)
+              if passive is not None and int(tr.row["active"]) == 1 else np.nan)
         out.update(power_window_start_c2_s=float(tr.t2[i0]), power_window_end_c2_s=float(tr.t2[i1]),
                    mean_power_w=float(np.mean(a[f"net_torque_{stim_side}_nm"][i0:i1] * w)),
+                   mean_power_se_w=se,
+                   mean_power_ci95_w=se * float(t_dist.ppf(0.975, max(rev_power.size - 1, 1))),
                    mean_power_other_side_w=float(np.mean(a[f"net_torque_{other}_nm"][i0:i1] * w)),
                    mean_passive_power_w=float(np.mean(a[f"passive_torque_{stim_side}_nm"][i0:i1] * w)),
                    mean_gross_power_w=float(np.mean(a[f"torque_{stim_side}_nm"][i0:i1] * w)))

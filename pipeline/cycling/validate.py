@@ -79,6 +79,11 @@ def validate_cycling(processed_dir: Path, truth_dir: Path) -> list[dict]:
                           / g_act["mean_power_w_true"].abs(), 0.0, {"max_abs": 2.0}))
     rows.append(error_row("mean power (well-calibrated sessions)", "W",
                           g_act["mean_power_w"], g_act["mean_power_w_true"]))
+    if "mean_power_se_w" in g_act:
+        # for a calibrated SE with 5 degrees of freedom: median |z| 0.73, p95 2.57
+        rows.append(error_row("mean power error / its standard error (well-calibrated)", "SE",
+                              (g_act["mean_power_w"] - g_act["mean_power_w_true"])
+                              / g_act["mean_power_se_w"], 0.0))
     b_act = act[~good.loc[act.index]]
     if len(b_act):
         rows.append(error_row("mean power (poorly calibrated sessions)", "%",
