@@ -135,11 +135,14 @@ def validate(study_dir: Path, processed_root: Path):
                            "display.float_format", "{:.4g}".format):
         click.echo(table.astype(object).where(table.notna(), "").to_string(index=False))
     judged = table[table["pass"].notna()]
+    gating = judged["gating"].astype(bool)
     failed = judged[~judged["pass"].astype(bool)]
-    click.echo(f"\nacceptance criteria met: {len(judged) - len(failed)} of {len(judged)}")
+    n_gating, n_failed = int(gating.sum()), int(gating[failed.index].sum())
+    click.echo(f"\nacceptance criteria met: {n_gating - n_failed} of {n_gating}")
     for _, r in failed.iterrows():
-        click.echo(f"  not met: {r['stage']} {r['quantity']} ({r['criterion']} {r['unit']})")
-    if len(failed):
+        what = "not met" if r["gating"] else "not met (informational)"
+        click.echo(f"  {what}: {r['stage']} {r['quantity']} ({r['criterion']} {r['unit']})")
+    if n_failed:
         raise SystemExit(1)
 
 
@@ -200,10 +203,10 @@ def settings():
               show_default=True, help="small: a few trials per condition; full: the protocol.")
 @click.option("--compress/--no-compress", default=True, show_default=True,
               help="gzip the recordings.")
-@click.option("--noise-scale", type=click.FloatRange(min=0), default=1.0, show_default=True,
+@click.option("--noise-scale", type=click.FloatRange(min=0, max=1e6), default=1.0, show_default=True,
               help="Multiply the white measurement noise (0: none; hum, spikes and dropped "
                    "packets stay). Same random draws at any scale.")
-@click.option("--passive-drift-scale", type=click.FloatRange(min=0), default=1.0,
+@click.option("--passive-drift-scale", type=click.FloatRange(min=0, max=1e6), default=1.0,
               show_default=True,
               help="Multiply the cyclists' trial-to-trial passive drift (0: none).")
 @click.option("--force", is_flag=True, help="Write into OUT_DIR even if it is not empty.")

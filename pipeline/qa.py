@@ -59,8 +59,9 @@ def _inventory_where(row) -> dict:
 def duration_checks(inventory: pd.DataFrame, settings: QASettings) -> list[dict]:
     """Recordings that look cut short. A file truncated at a line boundary (or gzip-compressed
     after it was cut) reads as a valid, shorter recording, so lengths are compared: the two
-    computers of a cycling trial with each other, and every recording with the median of its
-    session's like trials (``qa.min_duration_fraction``)."""
+    computers of a cycling trial with each other, and every recording with the median of the
+    like trials (same ``active``, ``angle_deg``, ``velocity_dps``) of its subject and session
+    (``qa.min_duration_fraction``)."""
     rows = []
     ok = inventory[inventory["read_status"] == "ok"]
     if "c1_duration_s" in ok:
@@ -71,25 +72,26 @@ def duration_checks(inventory: pd.DataFrame, settings: QASettings) -> list[dict]
                 shorter = "Computer 2's recording" if r["duration_s"] < r["c1_duration_s"] \
                     else "Computer 1's log"
                 rows.append(_inventory_where(r) | {
-                    "check": "recording_lengths", "status": "warn", "value": float(g),
+                    "check": "computer_length_mismatch", "status": "warn", "value": float(g),
                     "limit": settings.max_computer_mismatch_s,
                     "message": f"{shorter} is {g:.1f} s shorter than the other computer's "
                                f"({r['duration_s']:.1f} s vs {r['c1_duration_s']:.1f} s): "
                                "a file may be cut short"})
-    like = [c for c in ("session", "active", "angle_deg", "velocity_dps") if c in ok]
+    like = [c for c in ("subject", "session", "active", "angle_deg", "velocity_dps") if c in ok]
     if "duration_s" in ok and len(ok):
-        keyed = ok.assign(**{c: ok[c].astype(str) for c in like})
-        for _, g in keyed.groupby(like, sort=False):
+        # empty angle/velocity (cycling, moving trials) is a value of its own, not a dropped group
+        keyed = ok.assign(**{c: ok[c].astype(str).fillna("") for c in like})
+        for _, g in keyed.groupby(like, sort=False, dropna=False):
             if len(g) < 3:
                 continue
             median = float(np.median(g["duration_s"]))
             short = g[g["duration_s"] < settings.min_duration_fraction * median]
             for _, r in short.iterrows():
                 rows.append(_inventory_where(r) | {
-                    "check": "recording_length", "status": "warn",
+                    "check": "short_recording", "status": "warn",
                     "value": float(r["duration_s"]),
                     "limit": settings.min_duration_fraction * median,
                     "message": f"{r['duration_s']:.1f} s long, under "
                                f"{settings.min_duration_fraction:g} × the {median:.1f} s median "
-                               "of the session's like trials: cut short?"})
+                               "of the subject-session's like trials: cut short?"})
     return rows

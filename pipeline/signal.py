@@ -140,7 +140,16 @@ def level_crossing_times(time_s: np.ndarray, cumulative_deg: np.ndarray, angle_d
     return np.asarray(times, dtype=float), idx_map[before]
 
 
-def despike(x: np.ndarray, threshold_mad: float, width: int = 5) -> tuple[np.ndarray, int]:
+def typical_step(x: np.ndarray) -> float:
+    """The median non-zero change between consecutive samples: at least one A/D step of a
+    quantised recording (0 for a constant one)."""
+    steps = np.abs(np.diff(np.asarray(x, dtype=float)))
+    steps = steps[steps > 0]
+    return float(np.median(steps)) if steps.size else 0.0
+
+
+def despike(x: np.ndarray, threshold_mad: float, width: int = 5,
+            min_scale: float | None = None, protect=None) -> tuple[np.ndarray, int]:
     """Isolated spikes replaced by linear interpolation; returns the cleaned copy and how many.
 
     A sample is a spike when it departs from the running median of ``width`` samples by more than
@@ -148,7 +157,10 @@ def despike(x: np.ndarray, threshold_mad: float, width: int = 5) -> tuple[np.nda
     record). A smooth signal follows its running median closely, so genuine force changes are kept.
     A quantised, low-pass recording (the A/D step larger than the sample-to-sample noise) follows
     it exactly in most samples, leaving that median at 0; the median non-zero change between
-    consecutive samples (at least one A/D step) is then the floor of the scale.
+    consecutive samples (:func:`typical_step`, at least one A/D step) is then the floor of the
+    scale. ``min_scale``: that floor given by the caller, for a signal no longer quantised (taken
+    from the recording before a notch filter smoothed its steps away). ``protect``: a boolean
+    mask of samples never taken for spikes (where fast genuine changes are measured).
     """
     from scipy.ndimage import median_filter
 
@@ -157,13 +169,12 @@ def despike(x: np.ndarray, threshold_mad: float, width: int = 5) -> tuple[np.nda
         return v.copy(), 0
     resid = v - median_filter(v, size=width, mode="nearest")
     scale = 1.4826 * np.median(np.abs(resid - np.median(resid)))
-    steps = np.abs(np.diff(v))
-    steps = steps[steps > 0]
-    if steps.size:
-        scale = max(scale, float(np.median(steps)))
+    scale = max(scale, typical_step(v) if min_scale is None else min_scale)
     if scale == 0:
         return v.copy(), 0
     bad = np.abs(resid) > threshold_mad * scale
+    if protect is not None:
+        bad &= ~np.asarray(protect, dtype=bool)
     if not bad.any() or bad.all():
         return v.copy(), 0
     out = v.copy()

@@ -163,8 +163,8 @@ class QASettings:
                               "length by at most this (each computer is started by hand)")
     min_duration_fraction: float = _setting(
         0.5, minimum=0.0, maximum=1.0,
-        doc="a recording shorter than this fraction of the median of its session's like trials "
-            "(same active, angle_deg, velocity_dps; at least 3) is flagged as possibly cut short")
+        doc="a recording shorter than this fraction of the median of its subject-session's like "
+            "trials (same active, angle_deg, velocity_dps; at least 3) is flagged as cut short?")
 
 
 @dataclass(frozen=True)
@@ -265,6 +265,14 @@ def _check_value(key: str, value, hint, meta) -> tuple[object, str | None]:
     return value, None
 
 
+#: Keys that earlier versions accepted and that no longer do anything: a warning, not an error,
+#: so that an existing study.toml still runs.
+RETIRED_KEYS = {
+    "cycling.resample_hz": "the merged signals are at Computer 2's own sample times "
+                           "(003 §4.4.4), so there is no resampling rate to set",
+}
+
+
 def parse_settings(raw: dict, source: str = "study.toml") -> tuple[Settings, list["Problem"]]:
     """Settings from a parsed TOML mapping; unknown keys, wrong types and ranges are problems."""
     problems: list[Problem] = []
@@ -285,6 +293,10 @@ def parse_settings(raw: dict, source: str = "study.toml") -> tuple[Settings, lis
         values = {}
         for key, value in given.items():
             full = f"{name}.{key}"
+            if full in RETIRED_KEYS:
+                problems.append(Problem(source, f"'{full}' is no longer used and is ignored: "
+                                                f"{RETIRED_KEYS[full]}", key=full, warning=True))
+                continue
             if key not in fields:
                 problems.append(Problem(source, f"unknown key '{full}'; known keys of [{name}]: "
                                                 f"{', '.join(fields)}", key=full))

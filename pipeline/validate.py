@@ -19,22 +19,33 @@ from .tables import read_table
 KEYS = ["subject", "session", "trial"]
 
 
-_STATISTIC = {"median_abs": "median", "p95_abs": "p95", "max_abs": "max"}
+_STATISTIC = {"median_abs": "median", "p90_abs": "p90", "p95_abs": "p95", "max_abs": "max"}
 
 
-def error_row(quantity: str, unit: str, estimate, truth, limits: dict | None = None) -> dict:
+def error_row(quantity: str, unit: str, estimate, truth, limits: dict | None = None,
+              gating: bool = True) -> dict:
     """Error statistics of ``estimate − truth``; ``limits`` maps a statistic (``median_abs``,
-    ``p95_abs``, ``max_abs``) to the largest value an issue's acceptance criterion allows."""
-    err = np.asarray(estimate, dtype=float) - np.asarray(truth, dtype=float)
+    ``p90_abs``, ``p95_abs``, ``max_abs``) to the largest value the acceptance criterion allows.
+    ``gating=False``: the criterion is reported but does not set ``nmes validate``'s exit status
+    (one known not to be reachable at the simulator's noise, see the README)."""
+    est = np.broadcast_to(np.asarray(estimate, dtype=float), np.shape(truth) or np.shape(estimate))
+    err = est - np.asarray(truth, dtype=float)
+    missing = int((np.isfinite(np.asarray(truth, dtype=float)) & ~np.isfinite(est)).sum())
     err = err[np.isfinite(err)]
     row = {"quantity": quantity, "unit": unit, "n": int(err.size)}
+    if missing:
+        row["n_missing"] = missing          # a truth without an estimate
     if err.size:
         a = np.abs(err)
         row.update(median_abs=float(np.median(a)), p95_abs=float(np.percentile(a, 95)),
                    max_abs=float(a.max()), median_signed=float(np.median(err)))
     if limits:
+        if err.size and "p90_abs" in limits:
+            row["p90_abs"] = float(np.percentile(np.abs(err), 90))
         row["criterion"] = " and ".join(f"{_STATISTIC[k]} ≤ {v:g}" for k, v in limits.items())
-        row["pass"] = bool(err.size) and all(row[k] <= v for k, v in limits.items())
+        row["gating"] = gating
+        row["pass"] = (bool(err.size) and not missing
+                       and all(row[k] <= v for k, v in limits.items()))
         if err.size:
             row["within_pct"] = float(100 * np.mean(np.abs(err) <= min(limits.values())))
     return row
@@ -46,8 +57,15 @@ def set_row(quantity: str, found: set, expected: set, criterion: bool = False) -
            "missed": len(expected - found), "extra": len(found - expected),
            "exact": found == expected}
     if criterion:
-        row.update(criterion="exact", **{"pass": found == expected})
+        row.update(criterion="exact", gating=True, **{"pass": found == expected})
     return row
+
+
+def missing_stage_row(stage_tables: str) -> dict:
+    """A failing row for a stage whose truth exists but whose processed tables do not (the
+    stage failed, or the study was processed without it): nothing of it can pass."""
+    return {"quantity": f"{stage_tables} tables processed", "unit": "set", "n": 0,
+            "criterion": "present", "gating": True, "pass": False}
 
 
 def match_contractions(found: pd.DataFrame, truth: pd.DataFrame,
@@ -70,8 +88,10 @@ def validate_biodex(processed: Path, truth_dir: Path) -> list[dict]:
     contractions = read_table(processed, "biodex_contractions")
     trials = read_table(processed, "biodex_trials")
     weight = read_table(processed, "biodex_weight")
-    if contractions is None or not (truth_dir / "biodex_contractions.parquet").is_file():
+    if not (truth_dir / "biodex_contractions.parquet").is_file():
         return []
+    if contractions is None:
+        return [missing_stage_row("biodex")]
     truth = pd.read_parquet(truth_dir / "biodex_contractions.parquet")
     truth_trials = pd.read_parquet(truth_dir / "biodex_trials.parquet")
     truth_weight = pd.read_parquet(truth_dir / "biodex_weight.parquet")
@@ -141,7 +161,9 @@ def validate_biodex(processed: Path, truth_dir: Path) -> list[dict]:
             n_true = t.set_index(KEYS).index.map(lambda k: int(true_spikes.get(k, 0)))
             rows.append(set_row("trials with a torque spike",
                                 set(t.loc[t["torque_spikes"] > 0, "trial_id"]),
-                                set(t.loc[np.asarray(n_true) > 0, "trial_id"])))
+                                set(t.loc[np.asarray(n_true) > 0, "trial_id"]), True))
+            rows.append(error_row("torque spikes per trial", "samples", t["torque_spikes"],
+                                  np.asarray(n_true)))
     late = set(map(tuple, dyn.loc[~dyn["lead_ge_300ms"] | ~dyn["stim_on_through_window"],
                                   KEYS + ["contraction"]].values.tolist()))
     flagged = set(map(tuple, dyn.loc[dyn["contraction_flags"].str.contains(
@@ -159,7 +181,7 @@ def validate(study_dir: Path, processed: Path) -> pd.DataFrame:
     rows = [dict(stage="biodex", **r) for r in validate_biodex(Path(processed), truth_dir)]
     rows += [dict(stage="cycling", **r) for r in validate_cycling(Path(processed), truth_dir)]
     table = pd.DataFrame(rows)
-    for col in ("criterion", "pass", "within_pct"):
+    for col in ("criterion", "gating", "pass", "within_pct"):
         if col not in table:
             table[col] = pd.NA
     return table

@@ -7,6 +7,7 @@ import hashlib
 import os
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 from click.testing import CliRunner
@@ -244,9 +245,10 @@ def test_a_cut_short_cycling_file_is_flagged(tiny_study, tmp_path):
     c2.write_text("\n".join(header + lines[len(header):len(header) + 50]) + "\n")  # 0.2 of 2 s
     run_cli(["run", str(tiny_study), "--quiet"], tmp_path)
     qa = pd.read_parquet(tmp_path / "processed" / "tiny" / "qa.parquet")
-    flagged = qa[qa["check"] == "recording_lengths"]
+    flagged = qa[qa["check"] == "computer_length_mismatch"]
     assert flagged["trial_id"].tolist() == ["S01/cycling2/1"]
     assert flagged["status"].tolist() == ["warn"]
+    # Computer 1: 119 intervals of 16 ms = 1.904 s; Computer 2: 49 intervals of 4 ms = 0.196 s
     assert "Computer 2's recording is 1.7 s shorter" in flagged["message"].iloc[0]
 
 
@@ -254,14 +256,19 @@ def test_duration_check_against_like_trials():
     from pipeline.qa import duration_checks
     from pipeline.study import Settings
 
-    def row(trial, duration, active=1, angle=60.0):
-        return {"trial_id": f"S01/isometric/{trial}", "subject": "S01", "session": "isometric",
-                "trial": trial, "read_status": "ok", "duration_s": duration, "active": active,
-                "angle_deg": angle, "velocity_dps": 0.0}
+    def row(trial, duration, active=1, angle=60.0, session="isometric", subject="S01"):
+        return {"trial_id": f"{subject}/{session}/{trial}", "subject": subject,
+                "session": session, "trial": trial, "read_status": "ok", "duration_s": duration,
+                "active": active, "angle_deg": angle, "velocity_dps": 0.0 if angle else np.nan}
 
     inv = pd.DataFrame([row(1, 12.0), row(2, 12.1), row(3, 11.9), row(4, 5.0),
                         row(5, 3.0, active=0), row(6, 12.0, active=0),       # only two like it
-                        row(7, 12.0, angle=30.0)])
+                        row(7, 12.0, angle=30.0),
+                        # cycling: no angle or velocity, still compared with each other
+                        *[row(k, 12.4, angle=np.nan, session="cycling2") for k in (1, 2, 3)],
+                        row(4, 2.0, angle=np.nan, session="cycling2"),
+                        # another subject's long trials are not this one's like trials
+                        *[row(k, 30.0, subject="S02") for k in (1, 2)]])
     rows = duration_checks(inv, Settings().qa)
-    assert [r["trial_id"] for r in rows] == ["S01/isometric/4"]
+    assert [r["trial_id"] for r in rows] == ["S01/isometric/4", "S01/cycling2/4"]
     assert rows[0]["limit"] == pytest.approx(0.5 * 11.95)      # half the median of the four

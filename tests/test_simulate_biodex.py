@@ -124,6 +124,35 @@ def test_compressed_files_hold_the_same_text(tmp_path, study, monkeypatch):
         (root / files[0].removesuffix(".gz")).read_bytes()
 
 
+def test_noise_scale_changes_only_the_white_noise(tmp_path, monkeypatch):
+    """``noise_scale=0``: the same draws, so the truth is identical but for the noise SDs it
+    reports, and the counts differ by about the day's white noise (torque 0.08–0.12 N·m)."""
+    full_plan = bd.plan_subject
+    monkeypatch.setattr(bd, "plan_subject",
+                        lambda *a: {k: v[:2] for k, v in full_plan(*a).items()})
+    spec = make_subjects(1, SEED)[0]
+    runs = {}
+    for scale in (1.0, 0.0):
+        out = bd.simulate_subject(spec, protocol_rng(SEED, 0, PROTOCOL_BIODEX),
+                                  tmp_path / f"n{scale:g}", "small", False, noise_scale=scale)
+        runs[scale] = (out.trials, {k: pd.concat(v, ignore_index=True)
+                                    for k, v in out.truth.items()})
+    (trials, t1), (_, t0) = runs[1.0], runs[0.0]
+    noise_cols = {"torque_noise_nm", "angle_noise_deg"}
+    for name in t1:
+        keep = [c for c in t1[name].columns if c not in noise_cols]
+        pd.testing.assert_frame_equal(t1[name][keep], t0[name][keep])
+    assert (t0["biodex_calibration"]["torque_noise_nm"] == 0).all()
+    cal = t1["biodex_calibration"].set_index("session")
+    for row in trials:
+        _, _, c1 = read_ads(tmp_path / "n1" / row["file"])
+        _, _, c0 = read_ads(tmp_path / "n0" / row["file"])
+        slope = cal.loc[row["session"], "torque_slope_nm_per_v"] * 20.0 / 4096   # N·m per count
+        torque_diff = (c1[:, 0] - c0[:, 0]) * slope
+        sd = cal.loc[row["session"], "torque_noise_nm"]
+        assert np.std(torque_diff) == pytest.approx(sd, rel=0.25)
+
+
 # -------------------------------------------------------------------------------- raw formats
 
 def test_files_follow_the_spec(study):

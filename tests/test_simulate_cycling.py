@@ -101,8 +101,8 @@ def test_same_seed_same_bytes(tmp_path):
 
 
 def test_noise_scale_changes_only_the_white_noise(tmp_path):
-    """The same draws at any noise scale: truth and Computer 1 logs identical; Computer 2 files
-    differ only on the pedal force and potentiometer channels, by about the stated noise."""
+    """The same draws at any noise scale: truth identical; Computer 1's packet times, crank and
+    stimulation columns identical; the rest differ by about the stated white noise."""
     spec = make_subjects(1, SEED)[0]
     runs = {}
     for scale in (1.0, 0.0):
@@ -116,18 +116,22 @@ def test_noise_scale_changes_only_the_white_noise(tmp_path):
     for name in truth1:
         pd.testing.assert_frame_equal(truth1[name], truth0[name])
     pedal = [c.C2_CHANNELS.index(ch) for ch in
-             ("shear_r", "normal_r", "shear_l", "normal_l", "pedal_r", "pedal_l")]
-    others = [j for j in range(len(c.C2_CHANNELS)) if j not in pedal]
+             ("shear_r", "normal_r", "shear_l", "normal_l", "pedal_r", "pedal_l", "stim", "switch")]
     for _, row in trials.iterrows():
-        assert (noisy / row["file_c1"]).read_bytes() == (quiet / row["file_c1"]).read_bytes()
+        c1n, c1q = read_c1(noisy / row["file_c1"]), read_c1(quiet / row["file_c1"])
+        for col in ("time_ms", "crank", "stim_q", "stim_h", "stim_g"):
+            assert np.array_equal(c1n[col], c1q[col]), col
+        # velocity 0.15 rpm and motor current 0.02 A of noise, in their calibrated counts
+        assert 0 < np.mean(c1n["velocity"] != c1q["velocity"]) and \
+            0 < np.mean(c1n["motor_current"] != c1q["motor_current"])
         _, n1 = read_ads(noisy / row["file"])
         _, n0 = read_ads(quiet / row["file"])
-        assert np.array_equal(n1[:, others], n0[:, others])
         dv = volts(n1[:, pedal]) - volts(n0[:, pedal])
         rms = np.sqrt(np.mean(dv ** 2, axis=0))
-        # 0.012 V on the forces, 0.003 V on the potentiometers, plus 12-bit steps (4.9 mV)
+        # 0.012 V on the forces, 0.003 V on the potentiometers, 0.01 V on stim/switch (there
+        # the noise rarely crosses a 4.9 mV step of a flat level), plus 12-bit steps
         assert np.all(rms[:4] > 0.008) and np.all(rms[:4] < 0.016)
-        assert np.all(rms[4:] < 0.006)
+        assert np.all(rms[4:6] < 0.006) and np.all(rms[6:] < 0.016)
 
 
 # ------------------------------------------------------------------ files follow raw-formats
@@ -486,20 +490,26 @@ def test_optimum_is_a_maximum():
 
 # ------------------------------------------------------------------ the Hill generator (issue 5 item 7)
 
-def test_simulator_geometry_equals_the_models_closed_form():
-    """The simulator's leg kinematics (pedal statics) wrap pipeline.models' closed form (muscle–
-    tendon lengths for the Hill generator): joint angles and dq/dφ agree in both conventions."""
-    from pipeline.models import cycling as mc
-
+def test_simulator_leg_closes_on_the_pedal_and_dq_dphi_is_the_derivative():
+    """Independent of the closed form: the segments keep their lengths, the shank ends on the
+    pedal, knee flexion is the angle between the segment vectors, and dq/dφ equals the finite
+    difference of the segment angles."""
     g = c.default_trial_spec().geometry
     phi = np.arange(0.0, 360.0, 5.0)
-    ours = c.leg_kinematics(g, phi)
-    theirs = mc.leg_kinematics(mc.CyclingGeometry(g.thigh_m, g.shank_m, g.crank_m, g.hip_x_m, g.hip_y_m),
-                               phi, g.trunk_recline_deg)
-    assert np.allclose(ours["knee_flexion_deg"], theirs["knee_flexion_deg"], atol=1e-9)
-    assert np.allclose(ours["hip_flexion_deg"], theirs["hip_flexion_deg"], atol=1e-9)
-    assert np.allclose(ours["dq_t"], theirs["dhip_dphi"], atol=1e-9)
-    assert np.allclose(ours["dq_t"] - ours["dq_s"], theirs["dknee_dphi"], atol=1e-9)
+    k = c.leg_kinematics(g, phi)
+    knee = np.c_[g.hip_x_m + g.thigh_m * np.cos(k["alpha_t"]), g.hip_y_m + g.thigh_m * np.sin(k["alpha_t"])]
+    pedal = np.c_[g.crank_m * np.sin(np.deg2rad(phi)), g.crank_m * np.cos(np.deg2rad(phi))]
+    assert np.allclose(np.hypot(*(pedal - knee).T), g.shank_m, atol=1e-9)
+    thigh_dir = knee - [g.hip_x_m, g.hip_y_m]
+    shank_dir = pedal - knee
+    cos_k = (thigh_dir * shank_dir).sum(1) / (g.thigh_m * g.shank_m)
+    assert np.allclose(np.abs(k["knee_flexion_deg"]), np.rad2deg(np.arccos(np.clip(cos_k, -1, 1))),
+                       atol=1e-7)
+    h = 1e-4
+    up, dn = c.leg_kinematics(g, phi + h), c.leg_kinematics(g, phi - h)
+    for q, dq in (("alpha_t", "dq_t"), ("alpha_s", "dq_s")):
+        fd = np.unwrap(up[q] - dn[q]) / np.deg2rad(2 * h)
+        assert np.allclose(k[dq], fd, atol=1e-6), q
 
 
 @pytest.mark.parametrize("muscle,angles", [("quadriceps", (300.0, 20.0)), ("hamstrings", (20.0, 120.0)),

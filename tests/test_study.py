@@ -40,6 +40,13 @@ def test_settings_override_and_cutoff_residual():
     assert settings.biodex.min_stim_lead_ms == 100.0
 
 
+def test_retired_setting_is_a_warning():
+    settings, problems = parse_settings({"cycling": {"resample_hz": 250.0}})
+    assert [p.key for p in problems] == ["cycling.resample_hz"]
+    assert problems[0].warning and not problems[0].fatal
+    assert "no longer used" in problems[0].message
+
+
 @pytest.mark.parametrize("raw,key,fragment", [
     ({"biodex": {"treshold": 1}}, "biodex.treshold", "unknown key"),
     ({"bidoex": {}}, "bidoex", "unknown section"),

@@ -26,7 +26,7 @@ import pandas as pd
 
 from ..io import RawFormatError
 from ..runner import Context, Stage, carry_trial_columns, qa_rows
-from ..signal import butterworth_zero_lag, despike, mains_amplitude, remove_mains
+from ..signal import butterworth_zero_lag, despike, mains_amplitude, remove_mains, typical_step
 from ..study import BIODEX_SESSIONS, BiodexSettings
 from .events import stimulation_events
 from .isokinetic import (WeightFit, extension_velocity_dps, fit_weight, movement_phases,
@@ -34,6 +34,9 @@ from .isokinetic import (WeightFit, extension_velocity_dps, fit_weight, movement
 from .isometric import TIMING_COLUMNS, timing_parameters
 
 TRIAL_KEYS = ["trial_id", "subject", "session", "trial"]
+#: torque samples this close to a stimulation on/off are not despiked (s): the rise and fall
+#: measured there can be faster than a noise-free recording's sample-to-sample steps
+SPIKE_GUARD_S = 0.3
 WEIGHT_FIT_VELOCITY_DPS = 10.0  # 003 §4.3.7: the slowest, least viscous passive trial
 
 
@@ -81,6 +84,7 @@ def prepare_trial(row: pd.Series, recording, settings: BiodexSettings, mains_hz:
     hum = mains_amplitude(torque - butterworth_zero_lag(torque, fs, min(10.0, 0.4 * fs)), fs,
                           mains_hz)
     qa = []
+    step = typical_step(torque)        # the A/D step, before a notch smooths it away
     if hum > settings.hum_threshold_nm:
         torque = remove_mains(torque, fs, mains_hz)
         angle = remove_mains(angle, fs, mains_hz)
@@ -89,14 +93,22 @@ def prepare_trial(row: pd.Series, recording, settings: BiodexSettings, mains_hz:
             "limit": settings.hum_threshold_nm,
             "message": f"{mains_hz:g} Hz hum of {hum:.2f} N·m on torque, removed by a notch "
                        "filter before analysis"})
-    torque, n_spikes = despike(torque, spike_threshold_mad)
+    current = rec.data["current"].to_numpy()
+    events = stimulation_events(t, current, settings.current_threshold_ma,
+                                settings.current_rise_ma)
+    # the torque's rise and fall around stimulation on/off are measured, never "spikes"
+    edges = events[["stim_on_s", "stim_off_s"]].to_numpy(float).ravel()
+    edges = np.sort(edges[np.isfinite(edges)])
+    near = np.zeros(t.size, dtype=bool)
+    if edges.size:
+        j = np.clip(np.searchsorted(edges, t), 1, edges.size) - 1
+        gap = np.minimum(np.abs(t - edges[j]), np.abs(t - edges[np.minimum(j + 1, edges.size - 1)]))
+        near = gap <= SPIKE_GUARD_S
+    torque, n_spikes = despike(torque, spike_threshold_mad, min_scale=step, protect=near)
     if n_spikes:
         qa.append(_where(row) | {
             "check": "spikes_torque", "status": "warn", "value": float(n_spikes), "limit": 0.0,
             "message": f"{n_spikes} spike sample(s) on torque replaced by interpolation"})
-    current = rec.data["current"].to_numpy()
-    events = stimulation_events(t, current, settings.current_threshold_ma,
-                                settings.current_rise_ma)
     prepared = PreparedTrial(row, t, torque, angle, current, fs, hum, events,
                              torque_spikes=n_spikes, qa=qa)
     if prepared.isokinetic:

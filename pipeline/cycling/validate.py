@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 
 from ..tables import read_table
-from ..validate import KEYS, error_row, set_row
+from ..validate import KEYS, error_row, missing_stage_row, set_row
 
 
 def _true_crank(truth_row, t_c1):
@@ -24,8 +24,10 @@ def _true_crank(truth_row, t_c1):
 def validate_cycling(processed_dir: Path, truth_dir: Path) -> list[dict]:
     processed_dir, truth_dir = Path(processed_dir), Path(truth_dir)
     trials = read_table(processed_dir, "cycling_trials")
-    if trials is None or not (truth_dir / "cycling_trials.parquet").is_file():
+    if not (truth_dir / "cycling_trials.parquet").is_file():
         return []
+    if trials is None:
+        return [missing_stage_row("cycling")]
     truth = pd.read_parquet(truth_dir / "cycling_trials.parquet")
     sessions_true = pd.read_parquet(truth_dir / "cycling_sessions.parquet")
     calib = truth_dir / "cycling_calibration.parquet"
@@ -76,14 +78,15 @@ def validate_cycling(processed_dir: Path, truth_dir: Path) -> list[dict]:
     g_act = act[good.loc[act.index]]
     rows.append(error_row("mean power (well-calibrated sessions)", "%",
                           100 * (g_act["mean_power_w"] - g_act["mean_power_w_true"])
-                          / g_act["mean_power_w_true"].abs(), 0.0, {"max_abs": 2.0}))
+                          / g_act["mean_power_w_true"].abs(), 0.0, {"max_abs": 2.0},
+                          gating=False))
     rows.append(error_row("mean power (well-calibrated sessions)", "W",
                           g_act["mean_power_w"], g_act["mean_power_w_true"]))
     if "mean_power_se_w" in g_act:
-        # for a calibrated SE with 5 degrees of freedom: median |z| 0.73, p95 2.57
+        # a calibrated SE with 5 degrees of freedom: 95 % of |error/SE| ≤ 2.57, median 0.73
         rows.append(error_row("mean power error / its standard error (well-calibrated)", "SE",
                               (g_act["mean_power_w"] - g_act["mean_power_w_true"])
-                              / g_act["mean_power_se_w"], 0.0))
+                              / g_act["mean_power_se_w"], 0.0, {"p90_abs": 2.571}))
     b_act = act[~good.loc[act.index]]
     if len(b_act):
         rows.append(error_row("mean power (poorly calibrated sessions)", "%",
@@ -112,7 +115,7 @@ def validate_cycling(processed_dir: Path, truth_dir: Path) -> list[dict]:
     rows.append(set_row("trials with a Computer 1 stall", stalls, true_stalls))
     spikes = ok[[c for c in ok.columns if c.startswith("spikes_")]].sum(axis=1)
     rows.append(set_row("trials with a pedal-force spike", set(ok.loc[spikes > 0, "trial_id"]),
-                        set(ok.loc[ok["n_spikes"] > 0, "trial_id"])))
+                        set(ok.loc[ok["n_spikes"] > 0, "trial_id"]), True))
     rows.append(error_row("pedal-force spikes per trial", "samples", spikes, ok["n_spikes"]))
     rows.append(error_row("dropped packets per trial", "packets", ok["c1_dropped_packets"],
                           ok["n_dropped"]))

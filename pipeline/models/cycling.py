@@ -80,14 +80,16 @@ def geometry_from_subjects(subjects: pd.DataFrame, subject: str, trial: Mapping 
 
 
 def leg_closed_form(thigh_m: float, shank_m: float, crank_m: float, hip_x_m: float,
-                    hip_y_m: float, crank_deg) -> dict[str, np.ndarray]:
+                    hip_y_m: float, crank_deg, trunk_recline_deg: float = 20.0
+                    ) -> dict[str, np.ndarray]:
     """The two-segment leg closed on the pedal at crank angles φ (deg from TDC; Eq. 4.2.1.7–12).
 
     Absolute thigh (hip→knee) and shank (knee→pedal) angles ``alpha_t, alpha_s`` (rad, counter-
     clockwise from the forward horizontal; the knee-up solution, which avoids hyperextension),
-    knee and pedal positions, the Jacobian ``j11, j12, j21, j22`` (dP/dq, m), ``dq_t, dq_s``
-    (dq/dφ, rad/rad, exact) and ``valid`` (pedal within reach; elsewhere the angles are those of
-    the nearest reachable configuration)."""
+    knee and pedal positions, ``knee_flexion_deg`` (thigh direction − shank direction) and
+    ``hip_flexion_deg`` (90° + thigh elevation − trunk recline), the Jacobian ``j11, j12, j21,
+    j22`` (dP/dq, m), ``dq_t, dq_s`` (dq/dφ, rad/rad, exact) and ``valid`` (pedal within reach;
+    elsewhere the angles are those of the nearest reachable configuration)."""
     phi = np.deg2rad(np.asarray(crank_deg, dtype=float))
     lt, ls, lc = thigh_m, shank_m, crank_m
     px, py = lc * np.sin(phi), lc * np.cos(phi)
@@ -107,9 +109,11 @@ def leg_closed_form(thigh_m: float, shank_m: float, crank_m: float, hip_x_m: flo
     with np.errstate(divide="ignore", invalid="ignore"):   # singular only with the knee straight
         dq_t = (j22 * vx - j12 * vy) / det
         dq_s = (-j21 * vx + j11 * vy) / det
+    knee = np.mod(alpha_t - alpha_s + np.pi, 2 * np.pi) - np.pi
     return {"phi": phi, "alpha_t": alpha_t, "alpha_s": alpha_s, "knee_x": kx, "knee_y": ky,
             "pedal_x": px, "pedal_y": py, "j11": j11, "j12": j12, "j21": j21, "j22": j22,
-            "dq_t": dq_t, "dq_s": dq_s, "valid": valid}
+            "dq_t": dq_t, "dq_s": dq_s, "valid": valid, "knee_flexion_deg": np.rad2deg(knee),
+            "hip_flexion_deg": 90.0 + np.rad2deg(alpha_t) - trunk_recline_deg}
 
 
 def leg_kinematics(geom: CyclingGeometry, crank_deg, trunk_recline_deg: float = 20.0) -> dict[str, np.ndarray]:
@@ -122,15 +126,14 @@ def leg_kinematics(geom: CyclingGeometry, crank_deg, trunk_recline_deg: float = 
     (pedal within reach). Raises ``ValueError`` if the pedal is out of reach anywhere.
     """
     leg = leg_closed_form(geom.thigh_length_m, geom.shank_length_m, geom.crank_length_m,
-                          geom.hip_x_m, geom.hip_y_m, crank_deg)
+                          geom.hip_x_m, geom.hip_y_m, crank_deg, trunk_recline_deg)
     if not np.all(leg["valid"]):
         raise ValueError("pedal out of reach of the leg for some crank angles: check the geometry")
     alpha_t, alpha_s, phi = leg["alpha_t"], leg["alpha_s"], leg["phi"]
-    knee = np.mod(alpha_t - alpha_s + np.pi, 2 * np.pi) - np.pi      # flexion: thigh dir − shank dir
     return {
         "theta_t": np.mod(alpha_t + np.pi, 2 * np.pi), "theta_s": np.mod(alpha_s + np.pi, 2 * np.pi),
         "theta_c": phi - np.pi / 2, "alpha_t": alpha_t, "alpha_s": alpha_s,
-        "knee_flexion_deg": np.rad2deg(knee), "hip_flexion_deg": 90.0 + np.rad2deg(alpha_t) - trunk_recline_deg,
+        "knee_flexion_deg": leg["knee_flexion_deg"], "hip_flexion_deg": leg["hip_flexion_deg"],
         "dknee_dphi": leg["dq_t"] - leg["dq_s"], "dhip_dphi": leg["dq_t"],
         "knee_x": leg["knee_x"], "knee_y": leg["knee_y"], "pedal_x": leg["pedal_x"],
         "pedal_y": leg["pedal_y"], "valid": leg["valid"],

@@ -12,6 +12,7 @@ adding a subject does not change the others.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -110,8 +111,8 @@ def simulate_study(out_dir: Path, n_subjects: int | None = None, seed: int = 0,
     if n_subjects < 1:
         raise ValueError("at least one subject is needed")
     for name, value in (("noise_scale", noise_scale), ("passive_drift_scale", passive_drift_scale)):
-        if not value >= 0:
-            raise ValueError(f"{name} must be 0 or more, not {value!r}")
+        if not 0 <= value < math.inf:
+            raise ValueError(f"{name} must be a finite number ≥ 0, not {value!r}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     subjects = make_subjects(n_subjects, seed)

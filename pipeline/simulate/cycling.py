@@ -134,16 +134,14 @@ def leg_kinematics(geom: LegGeometry, crank_deg) -> dict[str, np.ndarray]:
     from ..models.cycling import leg_closed_form      # the model's leg, unreachable positions masked
 
     leg = leg_closed_form(geom.thigh_m, geom.shank_m, geom.crank_m, geom.hip_x_m, geom.hip_y_m,
-                          crank_deg)
+                          crank_deg, geom.trunk_recline_deg)
     alpha_t, alpha_s = leg["alpha_t"], leg["alpha_s"]
-    knee = np.rad2deg(np.mod(alpha_t - alpha_s + np.pi, 2 * np.pi) - np.pi)
-    hip = 90.0 + np.rad2deg(alpha_t) - geom.trunk_recline_deg
     # Toe direction = shank direction rotated by (90° − plantarflexion); p positive = toe down.
     pedal_abs = -(np.rad2deg(alpha_s) + 90.0 - geom.foot_plantarflexion_deg)
     pedal_abs = np.mod(pedal_abs + 180.0, 360.0) - 180.0
-    return {"alpha_t": alpha_t, "alpha_s": alpha_s, "knee_flexion_deg": knee,
-            "hip_flexion_deg": hip, "pedal_abs_deg": pedal_abs,
-            **{k: leg[k] for k in ("j11", "j12", "j21", "j22", "dq_t", "dq_s", "valid")}}
+    return {"alpha_t": alpha_t, "alpha_s": alpha_s, "pedal_abs_deg": pedal_abs,
+            **{k: leg[k] for k in ("knee_flexion_deg", "hip_flexion_deg", "j11", "j12", "j21",
+                                   "j22", "dq_t", "dq_s", "valid")}}
 
 
 def min_knee_flexion_deg(geom: LegGeometry) -> float:
@@ -902,6 +900,11 @@ def round5(x: float) -> int:
 # One trial
 # --------------------------------------------------------------------------------------------
 
+#: TrialSpec's white-noise SDs, all multiplied by ``nmes simulate --noise-scale``
+WHITE_NOISE_FIELDS = ("force_noise_v", "pot_noise_v", "velocity_noise_rpm",
+                      "motor_current_noise_a", "digital_noise_v")
+
+
 @dataclass
 class TrialSpec:
     """Every parameter of one cycling trial (all times on Computer 1's clock, s).
@@ -942,6 +945,9 @@ class TrialSpec:
     stall_ms: float = 150.0
     force_noise_v: float = 0.012
     pot_noise_v: float = 0.003
+    velocity_noise_rpm: float = 0.15       # Computer 1's velocity reading
+    motor_current_noise_a: float = 0.02    # Computer 1's motor current reading
+    digital_noise_v: float = 0.01          # Computer 2's stim and switch channels
     hum_amplitude_v: float = 0.0
     n_spikes: int = 0
     switch_high_v: float = 5.0
@@ -1084,10 +1090,10 @@ def simulate_trial(spec: TrialSpec, rng: np.random.Generator) -> TrialResult:
                          max(float(t_pk[-1]), spec.c2_end_c1_s, spec.rec_end_c1_s) + 0.01)
     in_rec = (t_pk >= spec.rec_start_c1_s) & (t_pk <= spec.rec_end_c1_s)
     phys_pk = _physics(spec, crank_row, t_pk[in_rec], on_t, off_t, hill=hill)
-    rpm = phys_pk["omega_dps"] / 6.0 + rng.normal(0.0, 0.15, phys_pk["omega_dps"].size)
+    rpm = phys_pk["omega_dps"] / 6.0 + rng.normal(0.0, spec.velocity_noise_rpm, phys_pk["omega_dps"].size)
     load_nm = sum(phys_pk[s]["active"]["crank_torque_nm"] + phys_pk[s]["passive"]["crank_torque_nm"]
                   for s in ("r", "l"))
-    motor_a = spec.motor_idle_a - spec.motor_a_per_nm * load_nm + rng.normal(0.0, 0.02, load_nm.size)
+    motor_a = spec.motor_idle_a - spec.motor_a_per_nm * load_nm + rng.normal(0.0, spec.motor_current_noise_a, load_nm.size)
     c1_cols = {
         "crank": crank_counts[in_rec],
         "velocity": np.round(VELOCITY_TRANSDUCER.to_reading(rpm)).astype(np.int64),
@@ -1148,7 +1154,7 @@ def simulate_trial(spec: TrialSpec, rng: np.random.Generator) -> TrialResult:
         for j, c in enumerate(analog + pots):
             volts[:, c] += spec.hum_amplitude_v * np.sin(2 * math.pi * 50.0 * t2_c2 + phases[j])
     for c in (C2_CHANNELS.index("stim"), C2_CHANNELS.index("switch")):
-        volts[:, c] += rng.normal(0.0, 0.01, n2)
+        volts[:, c] += rng.normal(0.0, spec.digital_noise_v, n2)
     for _ in range(spec.n_spikes):
         volts[int(rng.integers(0, n2)), analog[int(rng.integers(0, 4))]] += rng.choice([-1, 1]) * rng.uniform(1.0, 3.0)
     counts = volts_to_counts(volts)
@@ -1494,8 +1500,7 @@ def simulate_subject(spec: SubjectSpec, rng: np.random.Generator, out_dir: Path,
                 stall_ms=float(rng.uniform(100, 200)), hum_amplitude_v=hum,
                 n_spikes=int(rng.integers(1, 3)) if rng.random() < 0.15 else 0,
                 extra=extra, muscle_model=muscle_model,
-                force_noise_v=TrialSpec.force_noise_v * noise_scale,
-                pot_noise_v=TrialSpec.pot_noise_v * noise_scale, **levels)
+                **{k: getattr(TrialSpec, k) * noise_scale for k in WHITE_NOISE_FIELDS}, **levels)
             res = simulate_trial(tspec, rng)
             file_c2, file_c1 = write_trial(res, out_dir, compress)
             row = trial_row(subject=spec.subject, session=session, trial=n, file=file_c2,
