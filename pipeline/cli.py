@@ -133,7 +133,8 @@ def validate(study_dir: Path, processed_root: Path):
         raise click.UsageError(str(exc)) from None
     with pd.option_context("display.width", 250, "display.max_columns", 20,
                            "display.float_format", "{:.4g}".format):
-        click.echo(table.astype(object).where(table.notna(), "").to_string(index=False))
+        shown = table.drop(columns="detail")
+        click.echo(shown.astype(object).where(shown.notna(), "").to_string(index=False))
     judged = table[table["pass"].notna()]
     gating = judged["gating"].astype(bool)
     failed = judged[~judged["pass"].astype(bool)]
@@ -141,7 +142,8 @@ def validate(study_dir: Path, processed_root: Path):
     click.echo(f"\nacceptance criteria met: {n_gating - n_failed} of {n_gating}")
     for _, r in failed.iterrows():
         what = "not met" if r["gating"] else "not met (informational)"
-        click.echo(f"  {what}: {r['stage']} {r['quantity']} ({r['criterion']} {r['unit']})")
+        detail = f": {r['detail']}" if isinstance(r["detail"], str) and r["detail"] else ""
+        click.echo(f"  {what}: {r['stage']} {r['quantity']} ({r['criterion']} {r['unit']}){detail}")
     if n_failed:
         raise SystemExit(1)
 

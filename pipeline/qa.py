@@ -60,7 +60,7 @@ def duration_checks(inventory: pd.DataFrame, settings: QASettings) -> list[dict]
     """Recordings that look cut short. A file truncated at a line boundary (or gzip-compressed
     after it was cut) reads as a valid, shorter recording, so lengths are compared: the two
     computers of a cycling trial with each other, and every recording with the median of the
-    like trials (same ``active``, ``angle_deg``, ``velocity_dps``) of its subject and session
+    like trials (same ``active`` and ``velocity_dps``) of its subject and session
     (``qa.min_duration_fraction``)."""
     rows = []
     ok = inventory[inventory["read_status"] == "ok"]
@@ -77,7 +77,8 @@ def duration_checks(inventory: pd.DataFrame, settings: QASettings) -> list[dict]
                     "message": f"{shorter} is {g:.1f} s shorter than the other computer's "
                                f"({r['duration_s']:.1f} s vs {r['c1_duration_s']:.1f} s): "
                                "a file may be cut short"})
-    like = [c for c in ("subject", "session", "active", "angle_deg", "velocity_dps") if c in ok]
+    # not by angle: isometric trials at each angle last as long, and one per angle is too few
+    like = [c for c in ("subject", "session", "active", "velocity_dps") if c in ok]
     if "duration_s" in ok and len(ok):
         # empty angle/velocity (cycling, moving trials) is a value of its own, not a dropped group
         keyed = ok.assign(**{c: ok[c].astype(str).fillna("") for c in like})

@@ -154,7 +154,9 @@ def despike(x: np.ndarray, threshold_mad: float, width: int = 5,
 
     A sample is a spike when it departs from the running median of ``width`` samples by more than
     ``threshold_mad`` robust standard deviations (1.4826 × the median absolute departure over the
-    record). A smooth signal follows its running median closely, so genuine force changes are kept.
+    record), and from the mean of its two neighbours by as much: a smooth signal follows its
+    running median closely, and a sharp but genuine turn (a dynamometer reversing at its range
+    end) departs from the median at its tip yet not from its neighbours, so both are kept.
     A quantised, low-pass recording (the A/D step larger than the sample-to-sample noise) follows
     it exactly in most samples, leaving that median at 0; the median non-zero change between
     consecutive samples (:func:`typical_step`, at least one A/D step) is then the floor of the
@@ -172,7 +174,11 @@ def despike(x: np.ndarray, threshold_mad: float, width: int = 5,
     scale = max(scale, typical_step(v) if min_scale is None else min_scale)
     if scale == 0:
         return v.copy(), 0
-    bad = np.abs(resid) > threshold_mad * scale
+    limit = threshold_mad * scale
+    bad = np.abs(resid) > limit
+    inner = np.zeros(v.size, dtype=bool)
+    inner[1:-1] = np.abs(v[1:-1] - 0.5 * (v[:-2] + v[2:])) > limit
+    bad &= inner | (np.arange(v.size) == 0) | (np.arange(v.size) == v.size - 1)
     if protect is not None:
         bad &= ~np.asarray(protect, dtype=bool)
     if not bad.any() or bad.all():

@@ -164,7 +164,7 @@ class QASettings:
     min_duration_fraction: float = _setting(
         0.5, minimum=0.0, maximum=1.0,
         doc="a recording shorter than this fraction of the median of its subject-session's like "
-            "trials (same active, angle_deg, velocity_dps; at least 3) is flagged as cut short?")
+            "trials (same active and velocity_dps; at least 3) is flagged as cut short?")
 
 
 @dataclass(frozen=True)

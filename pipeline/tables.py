@@ -21,13 +21,17 @@ def _umask() -> int:
     return mask
 
 
-def atomic_write_bytes(path: Path, payload: bytes) -> None:
-    """Write ``payload`` to ``path`` via a temporary file in the same folder and a rename."""
+def atomic_write_bytes(path: Path, payload) -> None:
+    """Write ``payload`` (bytes, or a function that writes to a binary file) to ``path`` via a
+    temporary file in the same folder and a rename."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as handle:
-            handle.write(payload)
+            if callable(payload):
+                payload(handle)
+            else:
+                handle.write(payload)
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual permissions
         os.replace(tmp, path)
     except BaseException:
@@ -54,7 +58,9 @@ def write_table(directory: Path, name: str, frame: pd.DataFrame) -> list[Path]:
     parquet = directory / f"{name}.parquet"
     atomic_write_bytes(parquet, buffer.getvalue())
     csv = directory / f"{name}.csv"
-    atomic_write_text(csv, frame.to_csv(index=False, lineterminator="\n"))
+    # streamed to the file: a large table's CSV never exists as one string in memory
+    atomic_write_bytes(csv, lambda handle: frame.to_csv(handle, index=False, lineterminator="\n",
+                                                        encoding="utf-8"))
     return [parquet, csv]
 
 

@@ -56,6 +56,13 @@ def set_row(quantity: str, found: set, expected: set, criterion: bool = False) -
     row = {"quantity": quantity, "unit": "set", "n": len(expected),
            "missed": len(expected - found), "extra": len(found - expected),
            "exact": found == expected}
+    if found != expected:
+        def names(items):
+            shown = sorted("/".join(map(str, i)) if isinstance(i, tuple) else str(i) for i in items)
+            return ", ".join(shown[:10]) + (f" (+{len(shown) - 10} more)" if len(shown) > 10 else "")
+        row["detail"] = "; ".join(part for part in (
+            f"missed {names(expected - found)}" if expected - found else "",
+            f"extra {names(found - expected)}" if found - expected else "") if part)
     if criterion:
         row.update(criterion="exact", gating=True, **{"pass": found == expected})
     return row
@@ -181,7 +188,7 @@ def validate(study_dir: Path, processed: Path) -> pd.DataFrame:
     rows = [dict(stage="biodex", **r) for r in validate_biodex(Path(processed), truth_dir)]
     rows += [dict(stage="cycling", **r) for r in validate_cycling(Path(processed), truth_dir)]
     table = pd.DataFrame(rows)
-    for col in ("criterion", "gating", "pass", "within_pct"):
+    for col in ("criterion", "gating", "pass", "within_pct", "detail"):
         if col not in table:
             table[col] = pd.NA
     return table

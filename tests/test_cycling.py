@@ -79,6 +79,22 @@ def test_despike_finds_spikes_in_a_quantised_low_pass_recording(noise_n):
     assert despike(x, 10.0)[1] == 0
 
 
+def test_despike_keeps_a_sharp_genuine_turn():
+    """A dynamometer reversing at its range end at 200 Hz (the torque of a simulated isokinetic
+    trial at 30 °/s, 11 samples, ×1.2): its lowest sample departs from the 5-sample median by 1.1 N·m,
+    over 10 A/D steps, but little from its neighbours' mean; not a spike. A single-sample spike
+    of 1.5 N·m elsewhere is one."""
+    turn = [2.01, -0.33, -2.46, -3.38, -4.24, -4.34, -3.40, -1.98, 0.06, 2.09, 3.03]
+    step = 0.093                                                  # 12-bit torque steps
+    x = np.round(np.r_[np.full(1000, 2.0), 1.2 * np.array(turn), np.full(989, 3.6)] / step) * step
+    y, n = despike(x, 10.0, min_scale=step)      # the Biodex stage passes the A/D step
+    assert n == 0
+    spiked = x.copy()
+    spiked[1500] += 1.5
+    y, n = despike(spiked, 10.0, min_scale=step)
+    assert n == 1 and y[1500] == pytest.approx(x[1500], abs=0.1)
+
+
 # ---------------------------------------------------------------------------------------------
 # residual analysis (Winter 1990)
 

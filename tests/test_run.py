@@ -263,12 +263,13 @@ def test_duration_check_against_like_trials():
 
     inv = pd.DataFrame([row(1, 12.0), row(2, 12.1), row(3, 11.9), row(4, 5.0),
                         row(5, 3.0, active=0), row(6, 12.0, active=0),       # only two like it
-                        row(7, 12.0, angle=30.0),
+                        row(7, 12.0, angle=30.0), row(8, 4.0, angle=30.0),   # angles alike
                         # cycling: no angle or velocity, still compared with each other
                         *[row(k, 12.4, angle=np.nan, session="cycling2") for k in (1, 2, 3)],
                         row(4, 2.0, angle=np.nan, session="cycling2"),
                         # another subject's long trials are not this one's like trials
                         *[row(k, 30.0, subject="S02") for k in (1, 2)]])
     rows = duration_checks(inv, Settings().qa)
-    assert [r["trial_id"] for r in rows] == ["S01/isometric/4", "S01/cycling2/4"]
-    assert rows[0]["limit"] == pytest.approx(0.5 * 11.95)      # half the median of the four
+    assert [r["trial_id"] for r in rows] == ["S01/isometric/4", "S01/isometric/8",
+                                             "S01/cycling2/4"]
+    assert rows[0]["limit"] == pytest.approx(0.5 * 11.95)  # half the median of the six at 0 °/s

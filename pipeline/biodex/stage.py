@@ -84,7 +84,9 @@ def prepare_trial(row: pd.Series, recording, settings: BiodexSettings, mains_hz:
     hum = mains_amplitude(torque - butterworth_zero_lag(torque, fs, min(10.0, 0.4 * fs)), fs,
                           mains_hz)
     qa = []
-    step = typical_step(torque)        # the A/D step, before a notch smooths it away
+    step = rec.resolution("torque")    # one A/D count: the scale's floor, also after a notch
+    if not np.isfinite(step):
+        step = typical_step(torque)
     if hum > settings.hum_threshold_nm:
         torque = remove_mains(torque, fs, mains_hz)
         angle = remove_mains(angle, fs, mains_hz)

@@ -69,6 +69,15 @@ class Recording:
     def calibrated(self) -> bool:
         return bool(self.fits)
 
+    def resolution(self, channel: str) -> float:
+        """One A/D count of ``channel`` in its (calibrated) units; NaN without counts or when
+        the channel never changes. Exact: volts and calibration are linear in the counts."""
+        if self.counts is None:
+            return float("nan")
+        c = self.counts[:, self.channels.index(channel)]
+        span = float(np.ptp(c))
+        return float(np.ptp(self.data[channel].to_numpy()) / span) if span > 0 else float("nan")
+
     def saturated_samples(self) -> dict[str, int]:
         """Samples per channel at the converter's first or last count (clipped signal)."""
         if self.counts is None:

@@ -211,9 +211,10 @@ def compare(study_dir: Path, processed_root: Path, as_json: bool):
     _echo_table(summary.drop(columns=["fit_message"]), False, "Biodex curves, RMS % of max:")
     click.echo("")
     _echo_table(by, False, f"Crank torque, mean over {agree['trial_id'].nunique() if len(agree) else 0} trials:")
+    processed = "" if Path(processed_root) == Path("processed") else f" --processed {processed_root}"
     click.echo(f"tables in {folder}; the stats tables were computed from the previous model "
-               f"tables: run `nmes stats {study_dir}` (or `nmes run`) to bring them and the "
-               "report up to date", err=True)
+               f"tables: run `nmes stats {study_dir}{processed}` (or `nmes run`) to bring them "
+               "and the report up to date", err=True)
 
 
 @model.command()
