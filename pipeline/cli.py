@@ -62,6 +62,7 @@ def run(study_dir: Path, processed_root: Path, reports_root: Path, quiet: bool):
 
     study = _load_or_exit(study_dir)
     ctx, out_dir = run_stages(study, STAGES, processed_root, progress=not quiet)
+    ctx.print_repeats()
     report = build_report(out_dir, Path(reports_root) / study.name, study.name)
     if not quiet:
         n = len(study.trials)
@@ -96,6 +97,7 @@ def check(study_dir: Path, read_files: bool):
 
         ctx = Context(study=study, progress=True)
         qa = inventory.run(ctx)["qa"]          # read failures are printed as they happen
+        ctx.print_repeats()
         shown = qa[qa["status"].isin(["warn", "fail"])
                    & ~qa["check"].isin(["trial_row", "read"])]
         for _, r in shown.iterrows():

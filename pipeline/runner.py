@@ -87,13 +87,27 @@ class Context:
     stage_errors: dict[str, str] = field(default_factory=dict)
     _calibrations: dict[Path, rawio.Calibration] = field(default_factory=dict)
     _recordings: OrderedDict = field(default_factory=OrderedDict)
+    _repeats: dict[str, int] = field(default_factory=dict)
     cache_size: int = 8
 
     def report_failure(self, trial_id: str, message: str) -> None:
-        """One clear line on stderr and a record for the exit status."""
+        """One clear line on stderr and a record for the exit status. The same message for
+        further trials (one bad calibration row fails every trial of its session) is counted,
+        not repeated: :meth:`print_repeats` says how many."""
         if trial_id not in self.failed_trials:
             self.failed_trials[trial_id] = message
-            print(f"nmes: {trial_id}: {message}", file=sys.stderr)
+            if message in self._repeats:
+                self._repeats[message] += 1
+            else:
+                self._repeats[message] = 0
+                print(f"nmes: {trial_id}: {message}", file=sys.stderr)
+
+    def print_repeats(self) -> None:
+        """One line per failure message that more trials than the first one shared."""
+        for message, more in self._repeats.items():
+            if more:
+                print(f"nmes: ... and {more} more trial(s) with the same problem: {message}",
+                      file=sys.stderr)
 
     def calibration(self, path: Path) -> rawio.Calibration:
         if path not in self._calibrations:

@@ -221,6 +221,16 @@ class Settings:
 SECTIONS = typing.get_type_hints(Settings)
 
 
+def _did_you_mean(given, known) -> str:
+    """``" (did you mean 'x'?)"`` for a near miss among ``known`` names, else ``""``."""
+    import difflib
+
+    if not isinstance(given, str):
+        return ""
+    close = difflib.get_close_matches(given, [str(k) for k in known or ()], n=1, cutoff=0.75)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
 def _check_value(key: str, value, hint, meta) -> tuple[object, str | None]:
     """The value converted to the setting's type, or a problem naming the key."""
     choices = meta.get("choices")
@@ -230,7 +240,8 @@ def _check_value(key: str, value, hint, meta) -> tuple[object, str | None]:
         if isinstance(value, str):
             if choices and value in choices:
                 return value, None
-            return None, f"{key}: {value!r} is not one of {', '.join(map(repr, choices or ()))}"
+            named = " or ".join(map(repr, choices or ()))
+            return None, f"{key}: {value!r} is neither a number nor {named}{_did_you_mean(value, choices)}"
         hint, choices = float, None
     if origin is tuple:
         inner = typing.get_args(hint)
@@ -256,7 +267,8 @@ def _check_value(key: str, value, hint, meta) -> tuple[object, str | None]:
         if not isinstance(value, str):
             return None, f"{key}: expected a string, got {value!r}"
     if choices and value not in choices:
-        return None, f"{key}: {value!r} is not one of {', '.join(map(repr, choices))}"
+        return None, (f"{key}: {value!r} is not one of {', '.join(map(repr, choices))}"
+                      f"{_did_you_mean(value, choices)}")
     lo, hi = meta.get("min"), meta.get("max")
     if lo is not None and value < lo:
         return None, f"{key}: {given!r} is below the minimum {lo}"
@@ -279,7 +291,8 @@ def parse_settings(raw: dict, source: str = "study.toml") -> tuple[Settings, lis
     sections = {}
     for name, value in raw.items():
         if name not in SECTIONS:
-            problems.append(Problem(source, f"unknown section or key '{name}'; expected one of "
+            problems.append(Problem(source, f"unknown section or key '{name}'"
+                                            f"{_did_you_mean(name, SECTIONS)}; expected one of "
                                             f"{', '.join(SECTIONS)}", key=name))
         elif not isinstance(value, dict):
             problems.append(Problem(source, f"'{name}' must be a table ([{name}])", key=name))
@@ -298,8 +311,9 @@ def parse_settings(raw: dict, source: str = "study.toml") -> tuple[Settings, lis
                                                 f"{RETIRED_KEYS[full]}", key=full, warning=True))
                 continue
             if key not in fields:
-                problems.append(Problem(source, f"unknown key '{full}'; known keys of [{name}]: "
-                                                f"{', '.join(fields)}", key=full))
+                problems.append(Problem(source, f"unknown key '{full}'"
+                                                f"{_did_you_mean(key, fields)}; known keys of "
+                                                f"[{name}]: {', '.join(fields)}", key=full))
                 continue
             checked, problem = _check_value(full, value, hints[key], fields[key].metadata)
             if problem:

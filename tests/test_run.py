@@ -273,3 +273,17 @@ def test_duration_check_against_like_trials():
     assert [r["trial_id"] for r in rows] == ["S01/isometric/4", "S01/isometric/8",
                                              "S01/cycling2/4"]
     assert rows[0]["limit"] == pytest.approx(0.5 * 11.95)  # half the median of the six at 0 °/s
+
+
+def test_one_bad_calibration_row_is_reported_once(tiny_study, tmp_path):
+    cal = tiny_study / "calibration" / "S01_isometric.csv"
+    lines = cal.read_text().splitlines()
+    k = next(i for i, line in enumerate(lines) if line.startswith("torque"))
+    lines[k] = ",".join(lines[k].split(",")[:-1] + ["abc"])
+    cal.write_text("\n".join(lines) + "\n")
+    result = run_cli(["run", str(tiny_study), "--quiet"], tmp_path)
+    assert result.exit_code == 1
+    mentions = [line for line in result.stderr.splitlines() if "'abc' is not a number" in line]
+    assert len(mentions) == 2                      # the first trial, then a count for the other
+    assert mentions[0].startswith("nmes: S01/isometric/1: calibration/S01_isometric.csv, line")
+    assert mentions[1].startswith("nmes: ... and 1 more trial(s) with the same problem:")

@@ -40,6 +40,13 @@ def test_settings_override_and_cutoff_residual():
     assert settings.biodex.min_stim_lead_ms == 100.0
 
 
+def test_near_miss_names_suggest_the_key():
+    _, problems = parse_settings({"biodex": {"current_threshold": 5}, "bidoex": {}})
+    messages = [p.message for p in problems]
+    assert any("did you mean 'current_threshold_ma'?" in m for m in messages)
+    assert any("did you mean 'biodex'?" in m for m in messages)
+
+
 def test_retired_setting_is_a_warning():
     settings, problems = parse_settings({"cycling": {"resample_hz": 250.0}})
     assert [p.key for p in problems] == ["cycling.resample_hz"]
@@ -57,7 +64,7 @@ def test_retired_setting_is_a_warning():
      "below the minimum"),
     ({"cycling": {"passive_subtraction": "average"}}, "cycling.passive_subtraction",
      "is not one of"),
-    ({"filter": {"cutoff_hz": "auto"}}, "filter.cutoff_hz", "is not one of"),
+    ({"filter": {"cutoff_hz": "auto"}}, "filter.cutoff_hz", "neither a number nor 'residual'"),
     ({"biodex": {"plateau_window_s": [1.5, 0.5]}}, "biodex.plateau_window_s", "increasing"),
     ({"biodex": {"plateau_window_s": 0.5}}, "biodex.plateau_window_s", "a list of 2"),
     ({"cycling": {"switch_angle_deg": 400}}, "cycling.switch_angle_deg", "above the maximum"),

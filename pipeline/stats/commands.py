@@ -49,6 +49,12 @@ def stats(study_dir: Path, processed_root: Path):
     anova = out["stats_anova"]
     peaks = out["stats_peak_angles"]
     pooled = peaks[peaks["scope"] == "pooled"] if len(peaks) else peaks
+    if len(pooled):
+        shown = pooled[["muscle", "sweep", "status", "peak_deg", "ci_low_deg", "ci_high_deg",
+                        "n_trials", "n_subjects"]]
+        click.echo("Peak firing angles, all subjects (Eq. 4.4.4.4; 95 % CI by the delta method; "
+                   "unwrapped, so −10 is 350; stats_peak_angles has mod 360 too):")
+        click.echo(shown.to_string(index=False, float_format=lambda v: f"{v:.1f}"))
     click.echo(f"{study.name}: {int((anova['status'] == 'ok').sum()) if len(anova) else 0} "
                f"ANOVA(s), {out['stats_regression']['dv'].nunique() if len(out['stats_regression']) else 0} "
                f"regression(s), {int((pooled['status'] == 'peak').sum()) if len(pooled) else 0} of "
