@@ -110,7 +110,9 @@ def signals_section(tables: Tables) -> str | None:
     for trial_id, trial in previews.groupby("trial_id", sort=False):
         keys = list(dict.fromkeys(zip(trial["computer"], trial["channel"])))
         n_rows = (len(keys) + 1) // 2
-        fig, axes = plt.subplots(n_rows, 2, figsize=(10, 1.15 * n_rows + 0.5), squeeze=False)
+        # one time axis (only the bottom row labelled) and few y ticks: text is what costs
+        fig, axes = plt.subplots(n_rows, 2, figsize=(10, 1.15 * n_rows + 0.5), squeeze=False,
+                                 sharex=True)
         # Fixed margins: tight_layout on a dozen axes costs seconds per figure.
         fig.subplots_adjust(left=0.08, right=0.98, top=1 - 0.35 / (1.15 * n_rows + 0.5),
                             bottom=0.45 / (1.15 * n_rows + 0.5), hspace=0.45, wspace=0.22)
@@ -121,10 +123,12 @@ def signals_section(tables: Tables) -> str | None:
             label = channel if computer == "main" else f"C1 {channel}"
             ax.set_ylabel(f"{label} [{part['unit'].iloc[0]}]", fontsize=7)
             ax.tick_params(labelsize=6)
+            ax.locator_params(axis="y", nbins=3)
         for ax in axes.ravel()[len(keys):]:
             ax.set_visible(False)
-        for ax in axes[-1]:
+        for ax in axes.ravel()[len(keys) - 2:len(keys)]:    # the lowest drawn axes of each column
             ax.set_xlabel("time from first sample [s]", fontsize=7)
+            ax.xaxis.set_tick_params(labelbottom=True)
         fig.suptitle(trial_id, fontsize=9)
         parts.append(f"<h3>{html.escape(trial_id)}</h3>" + figure_html(fig, trial_id))
     return "".join(parts)
