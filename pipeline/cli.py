@@ -135,7 +135,7 @@ def validate(study_dir: Path, processed_root: Path):
         raise click.UsageError(str(exc)) from None
     with pd.option_context("display.width", 250, "display.max_columns", 20,
                            "display.float_format", "{:.4g}".format):
-        shown = table.drop(columns="detail")
+        shown = table.drop(columns="detail").dropna(axis=1, how="all")
         click.echo(shown.astype(object).where(shown.notna(), "").to_string(index=False))
     judged = table[table["pass"].notna()]
     gating = judged["gating"].astype(bool)

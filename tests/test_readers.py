@@ -195,6 +195,8 @@ def test_calibrate_applies_lines_and_anatomical_offset(tmp_path):
     ("channel,known,reading\ntorque,0,0.1\ntorque,1,0.1\n", 2, "different readings"),
     ("channel,known,reading\nangle,0,1\nangle,9,2\nanatomical,60,1\nanatomical,60,2\n", 5,
      "exactly one 'anatomical' row"),
+    ("channel,known,reading\ntorque,0,0.1\ntorque,1,0.2\nanatomical,60,1\n", 4,
+     "needs the 'angle' channel calibrated too"),
 ])
 def test_calibration_bad(tmp_path, text, line, fragment):
     with pytest.raises(RawFormatError) as err:

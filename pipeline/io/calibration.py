@@ -87,7 +87,7 @@ def read_calibration(path: Path | str) -> Calibration:
         raise RawFormatError(path, "empty channel name", int(empty[0]) + 2)
 
     fits: dict[str, ChannelFit] = {}
-    anatomical = None
+    anatomical = anatomical_line = None
     for channel in dict.fromkeys(channels):  # first-appearance order
         rows = np.flatnonzero(channels == channel)
         known, reading = numbers["known"][rows], numbers["reading"][rows]
@@ -96,11 +96,13 @@ def read_calibration(path: Path | str) -> Calibration:
                 raise RawFormatError(path, "expected exactly one 'anatomical' row, found "
                                            f"{rows.size}", int(rows[1]) + 2)
             anatomical = (float(known[0]), float(reading[0]))
+            anatomical_line = int(rows[0]) + 2
             continue
         if rows.size < 2 or np.ptp(reading) == 0:
             raise RawFormatError(path, f"channel '{channel}' needs at least two rows with "
                                        "different readings to fit a line", int(rows[0]) + 2)
         fits[channel] = fit_line(channel, known, reading)
     if anatomical is not None and "angle" not in fits:
-        raise RawFormatError(path, "an 'anatomical' row needs the 'angle' channel calibrated too")
+        raise RawFormatError(path, "an 'anatomical' row needs the 'angle' channel calibrated too "
+                                   "(no 'angle' rows in the table)", anatomical_line)
     return Calibration(path, fits, anatomical)
