@@ -65,9 +65,8 @@ def duration_checks(inventory: pd.DataFrame, settings: QASettings) -> list[dict]
     rows = []
     ok = inventory[inventory["read_status"] == "ok"]
     if "c1_duration_s" in ok:
-        both = ok[ok["c1_duration_s"].notna()]
-        gap = (both["duration_s"] - both["c1_duration_s"]).abs()
-        for (_, r), g in zip(both.iterrows(), gap):
+        gap = (ok["duration_s"] - ok["c1_duration_s"]).abs()   # NaN (no log) never exceeds
+        for (_, r), g in zip(ok.iterrows(), gap):
             if g > settings.max_computer_mismatch_s:
                 shorter = "Computer 2's recording" if r["duration_s"] < r["c1_duration_s"] \
                     else "Computer 1's log"

@@ -176,9 +176,9 @@ def despike(x: np.ndarray, threshold_mad: float, width: int = 5,
         return v.copy(), 0
     limit = threshold_mad * scale
     bad = np.abs(resid) > limit
-    inner = np.zeros(v.size, dtype=bool)
-    inner[1:-1] = np.abs(v[1:-1] - 0.5 * (v[:-2] + v[2:])) > limit
-    bad &= inner | (np.arange(v.size) == 0) | (np.arange(v.size) == v.size - 1)
+    apart = np.ones(v.size, dtype=bool)            # the first and last have one neighbour only
+    apart[1:-1] = np.abs(v[1:-1] - 0.5 * (v[:-2] + v[2:])) > limit
+    bad &= apart
     if protect is not None:
         bad &= ~np.asarray(protect, dtype=bool)
     if not bad.any() or bad.all():

@@ -100,12 +100,9 @@ def prepare_trial(row: pd.Series, recording, settings: BiodexSettings, mains_hz:
                                 settings.current_rise_ma)
     # the torque's rise and fall around stimulation on/off are measured, never "spikes"
     edges = events[["stim_on_s", "stim_off_s"]].to_numpy(float).ravel()
-    edges = np.sort(edges[np.isfinite(edges)])
     near = np.zeros(t.size, dtype=bool)
-    if edges.size:
-        j = np.clip(np.searchsorted(edges, t), 1, edges.size) - 1
-        gap = np.minimum(np.abs(t - edges[j]), np.abs(t - edges[np.minimum(j + 1, edges.size - 1)]))
-        near = gap <= SPIKE_GUARD_S
+    for edge in edges[np.isfinite(edges)]:          # a few trains per trial
+        near |= np.abs(t - edge) <= SPIKE_GUARD_S
     torque, n_spikes = despike(torque, spike_threshold_mad, min_scale=step, protect=near)
     if n_spikes:
         qa.append(_where(row) | {

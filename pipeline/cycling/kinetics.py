@@ -92,10 +92,10 @@ def per_revolution_means(crank_cum_deg, values, i0: int, i1: int) -> np.ndarray:
     """Mean of ``values`` over each complete revolution of samples ``[i0, i1)`` (equally spaced
     samples, so the mean over a revolution's samples is its time average)."""
     c = np.asarray(crank_cum_deg, dtype=float)[i0:i1]
+    v = np.asarray(values, dtype=float)[i0:i1]
     k = np.floor((c - c[0]) / 360.0 + 1e-9).astype(int)
-    keep = (k >= 0) & np.isfinite(np.asarray(values, dtype=float)[i0:i1])
-    n = np.bincount(k[keep])
-    return np.bincount(k[keep], weights=np.asarray(values, dtype=float)[i0:i1][keep]) / n
+    keep = (k >= 0) & np.isfinite(v)
+    return np.bincount(k[keep], weights=v[keep]) / np.bincount(k[keep])
 
 
 def successive_difference_sd(x) -> float:

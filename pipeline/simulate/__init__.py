@@ -98,7 +98,8 @@ def simulate_study(out_dir: Path, n_subjects: int | None = None, seed: int = 0,
     """Write a simulated raw study to ``out_dir`` and return it.
 
     ``noise_scale`` multiplies every white measurement noise (Biodex torque, angle, current and
-    voltage; pedal forces and potentiometers). The random draws are the same at any scale, so a
+    voltage; pedal forces, potentiometers, stim and switch channels; Computer 1's velocity and
+    motor current). The random draws are the same at any scale, so a
     study simulated at 0 is the same study as at 1 without that noise: mains hum, spikes, dropped
     packets, stalls, calibration errors and quantisation are unchanged. ``passive_drift_scale``
     likewise multiplies the cyclists' trial-to-trial passive drift (the subject moving in the

@@ -1351,7 +1351,7 @@ def simulate_subject(spec: SubjectSpec, rng: np.random.Generator, out_dir: Path,
 
     ``muscle_model``: ``"hill"`` (default, the bundled muscle model) or ``"static"``; the random
     draws are the same for both, so the two differ only in the muscles' force. ``noise_scale``
-    multiplies the white noise on the pedal forces and potentiometers, ``passive_drift_scale`` the
+    multiplies every white noise of :data:`WHITE_NOISE_FIELDS`, ``passive_drift_scale`` the
     trial-to-trial wander of the passive leg (same draws at any scale)."""
     _check_model(muscle_model)
     out = SimOutput()
