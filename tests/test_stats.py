@@ -76,7 +76,7 @@ def test_anova_parity_with_sphericity_violated(violated):
     assert row["df2_gg"] == pytest.approx(33 * eps, abs=1e-10)
     assert row["p_gg"] == pytest.approx(sps.f.sf(row["F"], 3 * eps, 33 * eps), abs=1e-10)
     # the correction is used, and it matters
-    assert row["sphericity_violated"] and row["correction"] == "greenhouse-geisser"
+    assert row["sphericity_violated"] and row["correction"] == "Greenhouse–Geisser"
     assert row["p"] == row["p_gg"]
     assert row["p_unc"] < 0.05 < row["p_gg"] and not row["significant"]   # it changes the result
 
@@ -129,7 +129,7 @@ def test_anova_subject_missing_a_level_is_excluded_and_reported(violated):
 def test_anova_with_too_few_complete_subjects_is_a_reported_outcome():
     data = pd.DataFrame({"subject": ["S1", "S1", "S2"], "level": [0, 10, 0], "y": [1.0, 2.0, 3.0]})
     row, _, excluded = rm_anova(data, "y", "level", "subject", [0, 10], analysis="t")
-    assert row["status"] == "not computed" and "1 subject" in row["message"]
+    assert row["status"] == "not estimable" and "1 subject" in row["reason"]
     assert excluded[0]["subject"] == "S2"
     assert math.isnan(row["F"])
 
@@ -140,7 +140,8 @@ def test_fewer_subjects_than_levels_uses_the_correction():
     data = long_table(y, list(range(6)))
     row, _, _ = rm_anova(data, "y", "level", "subject", list(range(6)), analysis="t")
     assert not row["sphericity_testable"] and math.isnan(row["mauchly_p"])
-    assert row["p"] == row["p_gg"] and row["correction"].startswith("greenhouse-geisser")
+    assert row["p"] == row["p_gg"] and row["correction"] == "Greenhouse–Geisser"
+    assert row["mauchly_status"].startswith("not estimable: 3 subjects for 6 levels")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -159,7 +160,7 @@ def _iso_data(rng, n=60, noise=0.5, effect=True):
 def test_stepwise_parity_and_order():
     rng = np.random.default_rng(11)
     d = _iso_data(rng)
-    steps, model = forward_stepwise(d, "y")
+    steps, model = forward_stepwise(d, "y", form="thesis")
     preds = ["knee_angle_deg", "knee_angle_sq", "max_torque_nm"]
     r = {p: abs(np.corrcoef(d[p], d["y"])[0, 1]) for p in preds}
     assert list(steps["predictor"]) [:2] == sorted(preds, key=lambda p: -r[p])[:2]
@@ -180,13 +181,61 @@ def test_stepwise_parity_and_order():
 def test_stepwise_with_no_significant_predictor():
     rng = np.random.default_rng(6)
     d = _iso_data(rng, n=40, effect=False)
-    steps, model = forward_stepwise(d, "y", entry_p=0.05)
+    steps, model = forward_stepwise(d, "y", entry_p=0.05, form="thesis")
     assert steps["p"].iloc[0] >= 0.05 and not steps["entered"].any()
     assert len(steps) == 1 and "stepping stops" in steps["note"].iloc[0]
     assert model["status"].iloc[0].startswith("no predictor entered")
     assert list(model["term"]) == ["const"]
     assert model["coef"].iloc[0] == pytest.approx(d["y"].mean(), abs=1e-12)   # intercept = mean
     assert model["r2"].iloc[0] == 0.0
+
+
+def _clustered_iso_data(rng, n_subjects=6):
+    """Six trials per subject at the six knee angles, each subject with its own level."""
+    rows = []
+    for s_ in range(n_subjects):
+        level = rng.normal(0, 3)
+        for angle in (15.0, 30, 45, 60, 75, 90):
+            rows.append({"subject": f"S{s_}", "knee_angle_deg": angle, "knee_angle_sq": angle**2,
+                         "max_torque_nm": rng.uniform(10, 23),
+                         "y": 20 + level + 0.1 * angle + rng.normal(0, 0.5)})
+    return pd.DataFrame(rows)
+
+
+def test_stepwise_subject_form_is_cluster_robust_over_subjects():
+    d = _clustered_iso_data(np.random.default_rng(3))
+    steps, model = forward_stepwise(d, "y")                 # the default form
+    assert set(model["form"]) == {"subject"} and set(model["unit"]) == {"subject"}
+    assert set(model["n_units"]) == {6} and set(model["df"]) == {5.0}
+    assert list(model["term"]) == ["const", "knee_angle_deg"]
+    # CR1 sandwich by hand: (X'X)^-1 (sum_g X_g'e_g e_g'X_g) (X'X)^-1 · G/(G-1) · (N-1)/(N-K)
+    X = np.column_stack([np.ones(len(d)), d["knee_angle_deg"]])
+    y = d["y"].to_numpy()
+    beta = np.linalg.lstsq(X, y, rcond=None)[0]
+    e = y - X @ beta
+    bread = np.linalg.inv(X.T @ X)
+    meat = sum(np.outer(X[g].T @ e[g], X[g].T @ e[g])
+               for g in (d["subject"] == s_ for s_ in d["subject"].unique()))
+    G, N, K = 6, len(d), 2
+    V = bread @ meat @ bread * G / (G - 1) * (N - 1) / (N - K)
+    se = np.sqrt(np.diag(V))
+    assert model["coef"].to_numpy() == pytest.approx(beta, abs=1e-10)
+    assert model["se"].to_numpy() == pytest.approx(se, rel=1e-10)
+    t = beta / se
+    assert model["p"].to_numpy() == pytest.approx(2 * sps.t.sf(np.abs(t), G - 1), rel=1e-8)
+    # the thesis form on the same data counts 36 trials
+    _, thesis = forward_stepwise(d, "y", form="thesis")
+    assert set(thesis["unit"]) == {"trial"} and set(thesis["df"]) == {34.0}
+    assert thesis["reason"].str.contains("as in the thesis").all()
+
+
+def test_stepwise_subject_form_with_two_subjects_is_not_estimable():
+    d = _clustered_iso_data(np.random.default_rng(4), n_subjects=2)
+    steps, model = forward_stepwise(d, "y")
+    assert steps.empty and len(model) == 1
+    row = model.iloc[0]
+    assert row["status"] == "not estimable" and "2 subject(s)" in row["reason"]
+    assert math.isnan(row["p"]) and math.isnan(row["coef"])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -237,17 +286,29 @@ def test_peak_fit_parity_with_ols_when_linear():
     assert fit["b"] == pytest.approx(ols.params["x2"], rel=1e-8)
     cov = ols.cov_params().loc[["x", "x2"], ["x", "x2"]].to_numpy()
     assert np.allclose(fit["cov_ab"], cov, rtol=1e-6, atol=0)
+    # pooled over 4 subjects: the interval's covariance is cluster-robust by subject (CR1) with
+    # G − 1 = 3 degrees of freedom — statsmodels' OLS cov_type="cluster" on the same design
     row, _, _ = peak_regression(f, muscle="quadriceps", sweep="onset", min_trials_for_fatigue=1000)
+    clustered = sm.OLS(f["power_w"], X).fit(cov_type="cluster", use_t=True,
+                                            cov_kwds={"groups": pd.factorize(f["subject"])[0]})
+    cov = clustered.cov_params().loc[["x", "x2"], ["x", "x2"]].to_numpy()
     a, b = ols.params["x"], ols.params["x2"]
     g = np.array([-1 / (2 * b), a / (2 * b * b)])
+    assert row["unit"] == "subject" and row["n_units"] == 4 and row["df_inference"] == 3
     assert row["peak_deg"] == pytest.approx(-a / (2 * b), rel=1e-9)
     assert row["se_delta_deg"] == pytest.approx(math.sqrt(g @ cov @ g), rel=1e-6)
     # the thesis's error terms (Eq. 4.4.4.5–4.4.4.6) ignore the a–b covariance
     assert row["error_a_deg"] == pytest.approx(abs(g[0]) * math.sqrt(cov[0, 0]), rel=1e-6)
     assert row["error_b_deg"] == pytest.approx(abs(g[1]) * math.sqrt(cov[1, 1]), rel=1e-6)
     assert row["error_a_deg"] > 5 * row["se_delta_deg"]
-    t = sps.t.ppf(0.975, ols.df_resid)
+    t = sps.t.ppf(0.975, 3)
     assert row["ci_high_deg"] - row["peak_deg"] == pytest.approx(t * row["se_delta_deg"], rel=1e-9)
+    # two subjects: the interval is not estimable (G − 1 = 1), the peak itself is still reported
+    two = f[f["subject"].isin(["S0", "S1"])]
+    row2, _, _ = peak_regression(two, muscle="quadriceps", sweep="onset",
+                                 min_trials_for_fatigue=1000)
+    assert np.isfinite(row2["peak_deg"]) and row2["interval_status"].startswith("not estimable")
+    assert math.isnan(row2["ci_low_deg"]) and math.isnan(row2["se_delta_deg"])
 
 
 def test_firing_angle_fit_with_no_maximum_is_reported():
@@ -307,11 +368,18 @@ def test_agreement_r_rms_and_paired_tests():
     assert got["rms_nm"] == pytest.approx(rms, abs=TOL)
     assert got["n_bins"] == 180
     tests = agr.variant_tests(long)
-    row = tests[(tests["muscle"] == "all") & (tests["unit"] == "bin")].iloc[0]
-    sq_f = (prof["fitted_torque_nm"] - prof["measured_torque_nm"]) ** 2
-    sq_l = (prof["literature_torque_nm"] - prof["measured_torque_nm"]) ** 2
-    assert row["variant_a"] == "fitted" and row["variant_b"] == "literature"
-    assert row["p"] == pytest.approx(sps.ttest_rel(sq_f, sq_l).pvalue, abs=TOL)
+    # the test is over subjects: each subject's mean squared difference under each variant
+    row = tests[tests["muscle"] == "all"].iloc[0]
+    assert row["unit"] == "subject" and row["n_units"] == 2 and row["n_trials"] == 4
+    sq = prof.assign(f=(prof["fitted_torque_nm"] - prof["measured_torque_nm"]) ** 2,
+                     l=(prof["literature_torque_nm"] - prof["measured_torque_nm"]) ** 2)
+    per_subject = sq.groupby("subject")[["f", "l"]].mean()
+    assert row["mean_sq_a"] == pytest.approx(per_subject["f"].mean(), abs=TOL)
+    assert row["mean_sq_b"] == pytest.approx(per_subject["l"].mean(), abs=TOL)
+    # two subjects leave one degree of freedom: not estimable, with no t or p
+    assert row["status"] == "not estimable" and "2 subject(s)" in row["reason"]
+    assert math.isnan(row["t"]) and math.isnan(row["p"])
+    assert "pearson_p" not in a.columns                   # bins are not units: no p per trial
 
 
 def test_stage_without_model_tables_skips_agreement_with_reason():

@@ -7,11 +7,15 @@ variant: Pearson r (:func:`scipy.stats.pearsonr`) and the RMS difference over th
 angles 0–358° both profiles have.
 
 000 §3: "paired t-tests were performed using the squared differences between all measured and
-modelled … torque values" to decide whether a model change improved the fit. Here for every pair
-of model variants, per muscle and over all muscles, with :func:`pingouin.ttest` (paired) on the
-squared differences at the same (trial, angle) points (``unit = "bin"``, the thesis's
-comparison; neighbouring bins are correlated, so its p is optimistic) and on the per-trial mean
-squared differences (``unit = "trial"``, one value per trial).
+modelled … torque values" to decide whether a model change improved the fit. The paper's test
+treats every (trial, angle) point as an independent observation; neighbouring 2° bins of one
+trial and the trials of one subject are not (on the bundled example it gave df 5,759 and
+p = 1e-19). Here, for every pair of model variants, per muscle and over all muscles, the test is
+over subjects (``unit = "subject"``): each subject's mean squared difference over all its trials
+and bins under each variant, compared by a paired t-test (:func:`pingouin.ttest`) with
+n_subjects − 1 degrees of freedom; fewer than 3 subjects, or differences at floating-point noise,
+is "not estimable" (:mod:`.inference`). Per trial and per bin the comparison is descriptive only:
+Pearson r and the RMS difference, with no p.
 
 The modelled profiles come from the muscle-model stage: ``model_cycling_profiles`` with the
 measured profile in ``measured_torque_nm`` and one ``<variant>_torque_nm`` column per variant
@@ -28,12 +32,15 @@ import pandas as pd
 import pingouin as pg
 from scipy import stats
 
+from .inference import MIN_RESIDUAL_DF, SUBJECT, spread_is_noise, t_report
+
 PROFILE_TABLES = ("model_cycling_profiles", "models_cycling_profiles", "model_profiles")
 KEYS = ["trial_id", "subject", "session", "trial", "muscle", "onset_deg", "offset_deg"]
-AGREEMENT_COLUMNS = [*KEYS, "variant", "n_bins", "pearson_r", "pearson_p", "rms_nm",
-                     "mean_sq_diff_nm2", "status"]
-TEST_COLUMNS = ["muscle", "unit", "variant_a", "variant_b", "n", "mean_sq_a", "mean_sq_b",
-                "mean_difference", "t", "df", "p", "significant", "better", "status"]
+AGREEMENT_COLUMNS = [*KEYS, "variant", "n_bins", "pearson_r", "rms_nm", "mean_sq_diff_nm2",
+                     "status"]
+TEST_COLUMNS = ["muscle", "unit", "n_units", "n_trials", "variant_a", "variant_b", "mean_sq_a",
+                "mean_sq_b", "mean_difference", "t", "df", "p", "cohen_d", "significant",
+                "better", "status", "reason", "report"]
 
 
 def modelled_profiles(tables) -> tuple[pd.DataFrame | None, str]:
@@ -98,22 +105,33 @@ def agreement(long: pd.DataFrame) -> pd.DataFrame:
         if np.std(m[ok]) == 0 or np.std(y[ok]) == 0:
             rows.append(row | {"status": "a constant profile: r undefined"})
             continue
-        r, p = stats.pearsonr(m[ok], y[ok])
-        rows.append(row | {"pearson_r": float(r), "pearson_p": float(p), "status": "ok"})
+        r = stats.pearsonr(m[ok], y[ok]).statistic     # descriptive: bins are not units
+        rows.append(row | {"pearson_r": float(r), "status": "ok"})
     return pd.DataFrame(rows, columns=AGREEMENT_COLUMNS)
 
 
-def _paired(a: np.ndarray, b: np.ndarray) -> dict:
-    if a.size < 2 or np.all(a - b == (a - b)[0]):
-        return {"status": f"not computed: {a.size} pairs" if a.size < 2 else
-                "not computed: no variance in the differences"}
+def _paired_over_subjects(a: np.ndarray, b: np.ndarray) -> dict:
+    """Paired t-test of two variants' per-subject values, or why it is not estimable."""
+    if a.size - 1 < MIN_RESIDUAL_DF:
+        return {"status": "not estimable",
+                "reason": f"{a.size} subject(s) leave {max(a.size - 1, 0)} degree(s) of freedom; "
+                          f"at least {MIN_RESIDUAL_DF} are needed"}
+    if spread_is_noise(a - b, a, b):
+        return {"status": "not estimable",
+                "reason": "the variants differ by the same amount for every subject: t has no "
+                          "error term"}
     t = pg.ttest(a, b, paired=True)
-    return {"t": float(t["T"].iloc[0]), "df": float(t["dof"].iloc[0]),
-            "p": float(t["p_val"].iloc[0]), "status": "ok"}
+    out = {"t": float(t["T"].iloc[0]), "df": float(t["dof"].iloc[0]),
+           "p": float(t["p_val"].iloc[0]), "cohen_d": float(t["cohen_d"].iloc[0]),
+           "status": "ok", "reason": ""}
+    out["report"] = t_report(out["t"], out["df"], out["p"], d=out["cohen_d"], n=int(a.size))
+    return out
 
 
 def variant_tests(long: pd.DataFrame, alpha: float = 0.05) -> pd.DataFrame:
-    """Paired t-tests on squared differences between every pair of variants (000 §3)."""
+    """Paired t-tests over subjects between every pair of variants (000 §3, at the subject
+    level): one mean squared difference per subject and variant, over the (trial, bin) points
+    both variants have."""
     variants = sorted(long["variant"].dropna().unique())
     rows = []
     sq = long.assign(sq=(long["model_torque_nm"] - long["measured_torque_nm"]) ** 2)
@@ -122,24 +140,26 @@ def variant_tests(long: pd.DataFrame, alpha: float = 0.05) -> pd.DataFrame:
     for i, va in enumerate(variants):
         for vb in variants[i + 1:]:
             for muscle, g in groups:
-                wide = g.pivot_table(index=["trial_id", "angle_deg"], columns="variant",
-                                     values="sq", aggfunc="mean")
+                wide = g.pivot_table(index=["subject", "trial_id", "angle_deg"],
+                                     columns="variant", values="sq", aggfunc="mean")
                 if va not in wide.columns or vb not in wide.columns:
                     continue
                 both = wide[[va, vb]].dropna()
-                for unit, data in (("bin", both),
-                                   ("trial", both.groupby(level="trial_id").mean())):
-                    a, b = data[va].to_numpy(float), data[vb].to_numpy(float)
-                    row = {"muscle": muscle, "unit": unit, "variant_a": va, "variant_b": vb,
-                           "n": int(a.size), "mean_sq_a": float(a.mean()) if a.size else math.nan,
-                           "mean_sq_b": float(b.mean()) if b.size else math.nan,
-                           "mean_difference": float((a - b).mean()) if a.size else math.nan}
-                    row |= _paired(a, b)
-                    p = row.get("p", math.nan)
-                    row["significant"] = bool(np.isfinite(p) and p < alpha)
-                    row["better"] = (va if row["mean_difference"] < 0 else vb) \
-                        if row["significant"] else ""
-                    rows.append(row)
+                per_subject = both.groupby(level="subject").mean()
+                a, b = per_subject[va].to_numpy(float), per_subject[vb].to_numpy(float)
+                row = {"muscle": muscle, "unit": SUBJECT, "n_units": int(a.size),
+                       "n_trials": int(both.index.get_level_values("trial_id").nunique()),
+                       "variant_a": va, "variant_b": vb,
+                       "mean_sq_a": float(a.mean()) if a.size else math.nan,
+                       "mean_sq_b": float(b.mean()) if b.size else math.nan,
+                       "mean_difference": float((a - b).mean()) if a.size else math.nan,
+                       "report": ""}
+                row |= _paired_over_subjects(a, b)
+                p = row.get("p", math.nan)
+                row["significant"] = bool(np.isfinite(p) and p < alpha)
+                row["better"] = (va if row["mean_difference"] < 0 else vb) \
+                    if row["significant"] else ""
+                rows.append(row)
     return pd.DataFrame(rows, columns=TEST_COLUMNS)
 
 

@@ -17,7 +17,16 @@ Contrasts (SPSS "Tests of Within-Subjects Contrasts"): each contrast is a differ
 levels per subject, tested against 0 with its own error term, i.e. a paired t-test, F(1, n−1) =
 t². *Simple* contrasts compare each level with a reference level (velocity: isometric for the
 active torque, 10 °/s for the passive torque), *repeated* contrasts each level with the next
-(fatigue times). p-values are unadjusted as in SPSS; a Holm-adjusted column is added.
+(fatigue times). ``p`` is unadjusted, as SPSS prints it; ``p_holm`` is Holm-adjusted over the
+estimable contrasts of one analysis, and ``significant`` is judged on ``p_holm``.
+
+Units and estimability (:mod:`.inference`): every row is a test over subjects (``unit =
+"subject"``, ``n_units``), on one value per subject × level (trials and contractions of a subject
+are averaged first: they are repeated measures within it, never extra subjects). A test with
+fewer than 2 residual degrees of freedom, or whose error variance is at floating-point noise, is
+``status = "not estimable"`` with the reason and no statistic. Mauchly's test is "not estimable"
+with fewer subjects than levels; the Greenhouse–Geisser correction is then applied anyway (its ε
+is still defined), which is the conservative choice.
 """
 
 from __future__ import annotations
@@ -28,16 +37,19 @@ import numpy as np
 import pandas as pd
 import pingouin as pg
 
+from .inference import (MIN_RESIDUAL_DF, SUBJECT, f_report, noise_floor, spread_is_noise,
+                        t_report)
+
 ANOVA_COLUMNS = [
-    "analysis", "dv", "factor", "levels", "n_levels", "n_subjects", "n_excluded",
-    "excluded_subjects", "status", "message", "F", "df1", "df2", "df1_gg", "df2_gg", "eps_gg",
-    "p_unc", "p_gg", "mauchly_w", "mauchly_p", "sphericity_testable", "sphericity_violated",
-    "correction", "p", "significant", "np2", "ng2", "ss_effect", "ss_error", "ms_effect",
-    "ms_error"]
+    "analysis", "dv", "factor", "levels", "n_levels", "unit", "n_units", "n_subjects",
+    "n_excluded", "excluded_subjects", "status", "reason", "message", "report", "F", "df1",
+    "df2", "df1_gg", "df2_gg", "eps_gg", "p_unc", "p_gg", "mauchly_w", "mauchly_p",
+    "mauchly_status", "sphericity_testable", "sphericity_violated", "correction", "p",
+    "significant", "np2", "ng2", "ss_effect", "ss_error", "ms_effect", "ms_error"]
 CONTRAST_COLUMNS = [
-    "analysis", "dv", "factor", "kind", "contrast", "level", "reference", "n", "mean_level",
-    "mean_reference", "mean_difference", "t", "df", "F", "p", "p_holm", "ci_low", "ci_high",
-    "cohen_d", "significant", "status"]
+    "analysis", "dv", "factor", "kind", "contrast", "level", "reference", "unit", "n_units", "n",
+    "mean_level", "mean_reference", "mean_difference", "t", "df", "F", "p", "p_holm",
+    "correction", "ci_low", "ci_high", "cohen_d", "significant", "status", "reason", "report"]
 EXCLUSION_COLUMNS = ["analysis", "dv", "subject", "missing_levels", "reason"]
 
 
@@ -82,64 +94,109 @@ def _num(x) -> float:
     return v
 
 
+def _not_estimable(row: dict, reason: str) -> dict:
+    row.update(status="not estimable", reason=reason)
+    return row
+
+
 def rm_anova(data: pd.DataFrame, dv: str, within: str, subject: str, levels: list, *,
              analysis: str, alpha: float = 0.05, sphericity_alpha: float = 0.05
              ) -> tuple[dict, pd.DataFrame, list[dict]]:
-    """One-way repeated-measures ANOVA of ``dv`` over ``levels`` of ``within``.
+    """One-way repeated-measures ANOVA of ``dv`` over ``levels`` of ``within``, one value per
+    subject × level (the subject is the unit).
 
     Returns the ANOVA row (:data:`ANOVA_COLUMNS`), the complete-case long data it was computed on
-    and the excluded subjects. Never raises for too little data: the row's ``status`` says why.
+    and the excluded subjects. Never raises for too little data: ``status`` is "not estimable"
+    and ``reason`` says why (fewer than 2 residual degrees of freedom, or a residual variance
+    at floating-point noise; :mod:`.inference`).
     """
     d, excluded = complete_cases(data, dv, within, subject, levels)
     n, k = int(d[subject].nunique()), len(levels)
     row = {c: math.nan for c in ANOVA_COLUMNS}
     row.update(analysis=analysis, dv=dv, factor=within,
-               levels=", ".join(level_label(v) for v in levels), n_levels=k, n_subjects=n,
-               n_excluded=len(excluded),
+               levels=", ".join(level_label(v) for v in levels), n_levels=k, unit=SUBJECT,
+               n_units=n, n_subjects=n, n_excluded=len(excluded),
                excluded_subjects="; ".join(f"{e['subject']} ({e['reason']})" for e in excluded),
-               status="ok", message="", sphericity_testable=False, sphericity_violated=False,
-               correction="", significant=False)
+               status="ok", reason="", message="", report="", sphericity_testable=False,
+               sphericity_violated=False, mauchly_status="", correction="", significant=False)
+    if excluded:
+        row["message"] = f"{len(excluded)} subject(s) excluded listwise for a missing level"
+    df_error = (n - 1) * (k - 1)
     if k < 2:
-        row.update(status="not computed", message=f"only {k} level(s) of {within}")
-        return row, d, excluded
-    if n < 2:
-        row.update(status="not computed",
-                   message=f"{n} subject(s) with a value at every level of {within} "
-                           f"(at least 2 needed; {len(excluded)} excluded for missing levels)")
-        return row, d, excluded
-    if float(d.groupby(within)[dv].var(ddof=1).fillna(0).sum()) == 0.0 and \
-            float(d[dv].var(ddof=1)) == 0.0:
-        row.update(status="not computed", message=f"{dv} is constant")
-        return row, d, excluded
+        return _not_estimable(row, f"only {k} level(s) of {within}"), d, excluded
+    if n < 2 or df_error < MIN_RESIDUAL_DF:
+        return _not_estimable(
+            row, f"{n} subject(s) with a value at every level × {k} levels leave {max(df_error, 0)} "
+                 f"residual degree(s) of freedom; at least {MIN_RESIDUAL_DF} are needed"
+                 + (f" ({len(excluded)} subject(s) excluded for missing levels)" if excluded
+                    else "")), d, excluded
+    wide = d.pivot(index=subject, columns=within, values=dv).to_numpy(float)
+    resid = wide - wide.mean(axis=1, keepdims=True) - wide.mean(axis=0) + wide.mean()
+    sd_error = math.sqrt(float((resid ** 2).sum()) / df_error)
+    floor = noise_floor(wide)
+    if sd_error <= floor:
+        same = "is the same at every level" if spread_is_noise(wide.ravel()) else \
+            "changes by the same amount between levels"
+        return _not_estimable(
+            row, f"the residual SD ({sd_error:.3g}) is at the rounding noise of {dv} "
+                 f"(≤ {floor:.3g}): every subject's {dv} {same}, so F has no error term"), \
+            d, excluded
     res = pg.rm_anova(data=d, dv=dv, within=within, subject=subject, correction=True,
                       detailed=True, effsize="np2")
-    ng2 = pg.rm_anova(data=d, dv=dv, within=within, subject=subject, correction=True,
-                      detailed=False, effsize="ng2")
     eff, err = res.iloc[0], res.iloc[1]
     df1, df2 = _num(eff["DF"]), _num(err["DF"])
-    eps = _num(eff.get("eps", 1.0)) if k > 2 else 1.0
+    ms_error = _num(err["MS"])
+    ng2 = pg.rm_anova(data=d, dv=dv, within=within, subject=subject, correction=True,
+                      detailed=False, effsize="ng2")
+    # pingouin ≥ 0.6 column names; indexed, not .get(): a renamed column must fail loudly,
+    # never fall back to the uncorrected p
+    eps = _num(eff["eps"]) if k > 2 else 1.0
     testable = k == 2 or (n - 1) >= (k - 1)
-    w, pw = (_num(eff.get("W_spher")), _num(eff.get("p_spher"))) if k > 2 else (1.0, 1.0)
+    w, pw = (_num(eff["W_spher"]), _num(eff["p_spher"])) if k > 2 else (1.0, 1.0)
     p_unc = _num(eff["p_unc"])
-    p_gg = _num(eff.get("p_GG_corr", p_unc)) if k > 2 else p_unc
+    p_gg = _num(eff["p_GG_corr"]) if k > 2 else p_unc
+    if k == 2:
+        mauchly = "not needed: with 2 levels sphericity holds (ε = 1)"
+    elif not testable:
+        mauchly = (f"not estimable: {n} subjects for {k} levels (Mauchly's test needs at least "
+                   f"{k}: the covariance of the {k - 1} differences is singular)")
+    else:
+        mauchly = "ok"
     if not testable:
         w = pw = math.nan
-        violated, correction = False, "greenhouse-geisser (Mauchly's test not computable: " \
-                                      f"{n} subjects, {k} levels)"
+        violated, correction = False, "Greenhouse–Geisser"
         p_used = p_gg
     else:
         violated = bool(k > 2 and np.isfinite(pw) and pw < sphericity_alpha)
-        correction = "greenhouse-geisser" if violated else "none"
+        correction = "Greenhouse–Geisser" if violated else "none"
         p_used = p_gg if violated else p_unc
+    corrected = correction != "none"
+    why_corrected = "sphericity rejected" if violated else f"Mauchly's test {mauchly}"
+    row.update(mauchly_w=w, mauchly_p=pw, mauchly_status=mauchly, eps_gg=eps,
+               sphericity_testable=bool(testable), sphericity_violated=violated,
+               correction=correction)
+    if corrected and df2 * eps < MIN_RESIDUAL_DF:
+        # e.g. 2 subjects: the covariance of the differences has rank 1, so ε is its lower
+        # bound 1/(k − 1) and the corrected test has 1 residual degree of freedom
+        return _not_estimable(
+            row, f"the Greenhouse–Geisser correction ({why_corrected}) leaves {df2 * eps:.2f} "
+                 f"residual degree(s) of freedom (ε = {eps:.2f}); at least {MIN_RESIDUAL_DF} "
+                 "are needed"), d, excluded
+    np2, ng2v = _num(eff["np2"]), _num(ng2.iloc[0]["ng2"])
     row.update(F=_num(eff["F"]), df1=df1, df2=df2, df1_gg=df1 * eps, df2_gg=df2 * eps,
                eps_gg=eps, p_unc=p_unc, p_gg=p_gg, mauchly_w=w, mauchly_p=pw,
-               sphericity_testable=bool(testable), sphericity_violated=violated,
-               correction=correction, p=p_used,
-               significant=bool(np.isfinite(p_used) and p_used < alpha),
-               np2=_num(eff["np2"]), ng2=_num(ng2.iloc[0]["ng2"]), ss_effect=_num(eff["SS"]),
-               ss_error=_num(err["SS"]), ms_effect=_num(eff["MS"]), ms_error=_num(err["MS"]))
-    if excluded:
-        row["message"] = f"{len(excluded)} subject(s) excluded listwise for a missing level"
+               mauchly_status=mauchly, sphericity_testable=bool(testable),
+               sphericity_violated=violated, correction=correction, p=p_used,
+               significant=bool(np.isfinite(p_used) and p_used < alpha), np2=np2, ng2=ng2v,
+               ss_effect=_num(eff["SS"]), ss_error=_num(err["SS"]), ms_effect=_num(eff["MS"]),
+               ms_error=ms_error)
+    row["report"] = f_report(row["F"], df1 * eps if corrected else df1,
+                             df2 * eps if corrected else df2, p_used,
+                             correction=(correction if testable else
+                                         f"{correction}; Mauchly's test not estimable")
+                             if corrected else "",
+                             eps=eps if corrected else None,
+                             effects={"partial η²": np2, "generalised η²": ng2v}, n=n)
     return row, d, excluded
 
 
@@ -161,29 +218,36 @@ def contrasts(d: pd.DataFrame, dv: str, within: str, subject: str, levels: list,
     for lv, ref in pairs:
         base = {"analysis": analysis, "dv": dv, "factor": within, "kind": kind,
                 "contrast": f"{level_label(lv)} vs {level_label(ref)}", "level": level_label(lv),
-                "reference": level_label(ref)}
-        if wide.empty or lv not in wide.columns or ref not in wide.columns or len(wide) < 2:
-            rows.append({**base, "n": int(len(wide)), "status": "not computed: fewer than 2 "
-                                                                "complete subjects"})
+                "reference": level_label(ref), "unit": SUBJECT, "n_units": int(len(wide)),
+                "n": int(len(wide)), "correction": "Holm", "status": "ok", "reason": "",
+                "report": ""}
+        if wide.empty or lv not in wide.columns or ref not in wide.columns or \
+                len(wide) - 1 < MIN_RESIDUAL_DF:
+            rows.append({**base, "status": "not estimable",
+                         "reason": f"{len(wide)} complete subject(s) leave {max(len(wide) - 1, 0)} "
+                                   f"degree(s) of freedom; at least {MIN_RESIDUAL_DF} are needed"})
             continue
         x, y = wide[lv].to_numpy(float), wide[ref].to_numpy(float)
         diff = x - y
-        base.update(n=int(x.size), mean_level=float(x.mean()), mean_reference=float(y.mean()),
+        base.update(mean_level=float(x.mean()), mean_reference=float(y.mean()),
                     mean_difference=float(diff.mean()))
-        if np.all(diff == diff[0]):
-            rows.append({**base, "status": "not computed: the difference is the same for every "
-                                           "subject (no variance)"})
+        if spread_is_noise(diff, x, y):
+            rows.append({**base, "status": "not estimable",
+                         "reason": f"the difference is the same for every subject (SD "
+                                   f"{np.std(diff, ddof=1):.3g}, at the rounding noise of the "
+                                   f"values, ≤ {noise_floor(x, y):.3g}): t has no error term"})
             continue
         t = pg.ttest(x, y, paired=True, confidence=0.95)
-        ci = t["CI95"].iloc[0] if "CI95" in t.columns else [math.nan, math.nan]
+        ci = t["CI95"].iloc[0]
         tv = float(t["T"].iloc[0])
         rows.append({**base, "t": tv, "df": float(t["dof"].iloc[0]), "F": tv * tv,
                      "p": float(t["p_val"].iloc[0]), "ci_low": float(ci[0]),
-                     "ci_high": float(ci[1]), "cohen_d": float(t["cohen_d"].iloc[0]),
-                     "status": "ok"})
+                     "ci_high": float(ci[1]), "cohen_d": float(t["cohen_d"].iloc[0])})
     out = pd.DataFrame(rows, columns=CONTRAST_COLUMNS)
     ok = out["p"].notna()
     if ok.any():
         out.loc[ok, "p_holm"] = pg.multicomp(out.loc[ok, "p"].to_numpy(float), method="holm")[1]
-    out["significant"] = out["p"].lt(alpha).fillna(False).astype(bool)
+    out["significant"] = out["p_holm"].lt(alpha).fillna(False).astype(bool)
+    out.loc[ok, "report"] = [t_report(r.t, r.df, r.p, p_holm=r.p_holm, d=r.cohen_d, n=r.n_units)
+                             for r in out[ok].itertuples()]
     return out

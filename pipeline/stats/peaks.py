@@ -17,8 +17,14 @@ Uncertainty:
   a). They ignore the covariance of a and b, which for uncentred angles (x ≈ 250°) is close to
   −1 in correlation, so each alone is far larger than the real uncertainty;
 * beyond the thesis, the delta-method standard error ``SE² = gᵀ Σ g`` with
-  g = (−1/(2b), a/(2b²)) and Σ the covariance of (a, b), and the interval peak ± t·SE with the
-  fit's residual degrees of freedom;
+  g = (−1/(2b), a/(2b²)) and Σ the covariance of (a, b), and the interval peak ± t·SE;
+* which Σ and which t: the pooled regression's trials come from several subjects and are not
+  independent, so Σ is the cluster-robust (CR1 sandwich) covariance with the subjects as
+  clusters and t has G − 1 degrees of freedom (``unit = "subject"``, ``n_units = G``); with
+  fewer than 3 subjects the interval (and the two error terms) is "not estimable"
+  (``interval_status``). A subject-day's own regression has its trials as the units
+  (``unit = "trial (within subject-day)"``): Σ = s²(JᵀJ)⁻¹ and the fit's n − p degrees of
+  freedom. The thesis's two error terms use the same Σ as the row's interval;
 * a percentile bootstrap over subjects (whole subjects with all their days resampled with
   replacement, each copy its own c_i, d_i; :data:`~.settings.BOOTSTRAP_RESAMPLES` resamples).
 
@@ -45,9 +51,12 @@ import numpy as np
 import pandas as pd
 from scipy import optimize, stats
 
+from .inference import MIN_RESIDUAL_DF, SUBJECT
+
 PEAK_COLUMNS = [
     "muscle", "sweep", "scope", "group", "form", "angle_source", "status", "message", "n_trials",
-    "n_subject_days", "n_subjects", "n_params", "dof", "a", "b", "se_a", "se_b", "cov_ab",
+    "n_subject_days", "n_subjects", "unit", "n_units", "n_params", "dof", "df_inference",
+    "interval_status", "a", "b", "se_a", "se_b", "cov_ab",
     "corr_ab", "peak_deg", "peak_mod360_deg", "error_a_deg", "error_b_deg", "se_delta_deg",
     "ci_low_deg", "ci_high_deg", "boot_ci_low_deg", "boot_ci_high_deg", "boot_se_deg",
     "boot_n", "boot_no_max", "angle_min_deg", "angle_max_deg", "peak_inside", "unwrap_centre_deg",
@@ -154,12 +163,18 @@ def _empty_row(**kw) -> dict:
 
 def fit_eq_4443(angle_deg, power_w, trial, group, *, form: str = "multiplicative",
                 min_trials_for_fatigue: int = 3, centre: float | None = None, start=None,
-                tol: float = 1e-10):
+                tol: float = 1e-10, cluster=None, count_from: str = "sweep"):
     """Fit Eq. 4.4.4.3 to one regression's data. Returns a dict with the parameters, covariance
     and fit quantities in the equation's own (uncentred) terms, or ``{"error": reason}``.
 
     ``start``: optional ``(a, b, {group: c_i}, {group: d_i})`` in the equation's terms (the
-    bootstrap warm-starts from the full fit); otherwise a linear least-squares start."""
+    bootstrap warm-starts from the full fit); otherwise a linear least-squares start.
+    ``cluster``: optional label per observation (the subject); the result then also has
+    ``cov_ab_cluster``, the cluster-robust (sandwich, CR1) covariance of (a, b), and
+    ``n_clusters``. ``count_from``: ``"sweep"`` counts trials from each subject-day's first
+    trial in the regression (the default, see the module notes); ``"day"`` uses the day's own
+    trial numbers, as the thesis did (Eq. 4.4.4.3 "with each trial throughout a day's
+    experiment"; ill-conditioned for late sweeps)."""
     x, ctr = unwrap_deg(angle_deg, centre)
     y = np.asarray(power_w, dtype=float)
     labels, gidx = np.unique(np.asarray(group).astype(str), return_inverse=True)
@@ -168,7 +183,8 @@ def fit_eq_4443(angle_deg, power_w, trial, group, *, form: str = "multiplicative
     t = np.asarray(trial, dtype=float)
     first = np.full(G, np.inf)
     np.minimum.at(first, gidx, t)
-    t = t - first[gidx]
+    if count_from == "sweep":
+        t = t - first[gidx]
     counts = np.bincount(gidx, minlength=G)
     fatigue = np.flatnonzero(counts >= max(int(min_trials_for_fatigue), 2))
     x0 = float(x.mean())
@@ -208,13 +224,31 @@ def fit_eq_4443(angle_deg, power_w, trial, group, *, form: str = "multiplicative
     shift = beta * x0**2 - alpha * x0
     sst = float(((y - y.mean()) ** 2).sum())
     se = np.sqrt(np.clip(np.diag(pcov), 0, None))
-    return {"a": float(ab[0]), "b": float(ab[1]), "cov_ab": cov_ab, "centre": ctr, "x": x,
+    extra = {}
+    if cluster is not None:
+        extra = _cluster_cov(model, popt, resid, np.asarray(cluster).astype(str), M)
+    return {**extra, "a": float(ab[0]), "b": float(ab[1]), "cov_ab": cov_ab, "centre": ctr, "x": x,
             "x0": x0, "c": c + shift, "se_c": se[2:2 + G], "d": d,
             "se_d": np.array([se[2 + G + model.dpos[k]] if model.dpos[k] >= 0 else math.nan
                               for k in range(G)]),
             "fatigue": model.dpos >= 0, "labels": labels, "gidx": gidx, "counts": counts,
             "rss": rss, "dof": dof, "n": n, "p": model.p, "fitted": y - resid, "t": t,
             "r2": 1 - rss / sst if sst > 0 else math.nan, "theta": popt, "pcov": pcov}
+
+
+def _cluster_cov(model: "_Model", theta, resid, cluster, M) -> dict:
+    """CR1 sandwich covariance of (a, b) with the observations clustered (by subject):
+    (JᵀJ)⁻¹ (Σ_g J_gᵀe_g e_gᵀJ_g) (JᵀJ)⁻¹ · G/(G−1) · (n−1)/(n−p), as statsmodels' OLS
+    ``cov_type="cluster"``; it has rank at most G − 1, so inference on it uses t(G − 1)."""
+    J = model.jac(None, *theta)
+    labels, g = np.unique(cluster, return_inverse=True)
+    G, (n, p) = labels.size, J.shape
+    scores = np.zeros((G, p))
+    np.add.at(scores, g, J * resid[:, None])
+    bread = np.linalg.pinv(J.T @ J)
+    factor = G / (G - 1) * (n - 1) / (n - p) if G > 1 and n > p else math.nan
+    V = factor * bread @ (scores.T @ scores) @ bread
+    return {"cov_ab_cluster": M @ V[:2, :2] @ M.T, "n_clusters": int(G)}
 
 
 def peak_and_errors(a: float, b: float, cov_ab: np.ndarray, dof: int, confidence: float = 0.95
@@ -235,7 +269,8 @@ def peak_and_errors(a: float, b: float, cov_ab: np.ndarray, dof: int, confidence
 
 
 def bootstrap_peak(frame: pd.DataFrame, fit: dict, *, form: str, min_trials_for_fatigue: int,
-                   n_resamples: int, seed: int, confidence: float) -> dict:
+                   n_resamples: int, seed: int, confidence: float, count_from: str = "sweep"
+                   ) -> dict:
     """Percentile bootstrap of the peak over subjects (``frame``: angle, power, trial, group,
     subject columns of the regression)."""
     subjects = np.array(sorted(frame["subject"].astype(str).unique()))
@@ -264,7 +299,7 @@ def bootstrap_peak(frame: pd.DataFrame, fit: dict, *, form: str, min_trials_for_
                  {g: d_of[g.rsplit("#", 1)[0]] for g in labs})
         res = fit_eq_4443(d["angle_deg"], d["power_w"], d["trial"], d["group"], form=form,
                           min_trials_for_fatigue=min_trials_for_fatigue, centre=fit["centre"],
-                          start=start, tol=1e-9)
+                          start=start, tol=1e-9, count_from=count_from)
         if "error" in res or not res["b"] < 0:
             cache[key] = None
             no_max += 1
@@ -283,7 +318,8 @@ def peak_regression(frame: pd.DataFrame, *, muscle: str, sweep: str, scope: str 
                     group_label: str = "all", form: str = "multiplicative",
                     angle_source: str = "measured", min_trials_for_fatigue: int = 3,
                     confidence: float = 0.95, bootstrap: int = 0, seed: int = 0,
-                    centre: float | None = None) -> tuple[dict, list[dict], pd.DataFrame]:
+                    centre: float | None = None, count_from: str = "sweep"
+                    ) -> tuple[dict, list[dict], pd.DataFrame]:
     """One regression of Eq. 4.4.4.3. ``frame`` has ``angle_deg`` (raw, 0–360), ``power_w``,
     ``trial``, ``group`` (subject-day), ``subject`` and optionally ``trial_id``, ``session``.
 
@@ -294,19 +330,35 @@ def peak_regression(frame: pd.DataFrame, *, muscle: str, sweep: str, scope: str 
                 angle_source=angle_source, confidence=confidence,
                 n_trials=int(len(frame)), n_subject_days=int(frame["group"].nunique()),
                 n_subjects=int(frame["subject"].nunique()))
+    pooled = scope == "pooled"
+    base.update(unit=SUBJECT if pooled else "trial (within subject-day)",
+                n_units=base["n_subjects"] if pooled else base["n_trials"])
     if len(frame) == 0:
         return _empty_row(**base, status="no data", message="no included trials"), [], \
             pd.DataFrame(columns=POINT_COLUMNS)
     fit = fit_eq_4443(frame["angle_deg"], frame["power_w"], frame["trial"], frame["group"],
-                      form=form, min_trials_for_fatigue=min_trials_for_fatigue, centre=centre)
+                      form=form, min_trials_for_fatigue=min_trials_for_fatigue, centre=centre,
+                      cluster=frame["subject"] if pooled else None, count_from=count_from)
     if "error" in fit:
         x, ctr = unwrap_deg(frame["angle_deg"], centre)
         return _empty_row(**base, status="not estimable", message=fit["error"],
                           angle_min_deg=float(x.min()), angle_max_deg=float(x.max()),
                           unwrap_centre_deg=ctr), [], pd.DataFrame(columns=POINT_COLUMNS)
-    pk = peak_and_errors(fit["a"], fit["b"], fit["cov_ab"], fit["dof"], confidence)
+    # pooled: trials of one subject are not independent, so the interval is cluster-robust by
+    # subject with G − 1 degrees of freedom; within one subject-day the trials are the units
+    cov, df_inf = (fit["cov_ab_cluster"], fit["n_clusters"] - 1) if pooled else \
+        (fit["cov_ab"], fit["dof"])
+    interval = "ok" if df_inf >= MIN_RESIDUAL_DF else (
+        f"not estimable: {base['n_units']} {'subjects' if pooled else 'trials'} leave {df_inf} "
+        f"degree(s) of freedom for the interval; at least {MIN_RESIDUAL_DF} are needed")
+    pk = peak_and_errors(fit["a"], fit["b"], cov, df_inf, confidence)
+    if interval != "ok":
+        for k in ("se_a", "se_b", "cov_ab", "corr_ab", "error_a_deg", "error_b_deg",
+                  "se_delta_deg", "ci_low_deg", "ci_high_deg"):
+            pk[k] = math.nan
     x = fit["x"]
-    row = _empty_row(**base, n_params=fit["p"], dof=fit["dof"], a=fit["a"], b=fit["b"],
+    row = _empty_row(**base, n_params=fit["p"], dof=fit["dof"], df_inference=df_inf,
+                     interval_status=interval, a=fit["a"], b=fit["b"],
                      angle_min_deg=float(x.min()), angle_max_deg=float(x.max()),
                      unwrap_centre_deg=fit["centre"], rss=fit["rss"],
                      rmse_w=math.sqrt(fit["rss"] / fit["dof"]), r2=fit["r2"],
@@ -326,7 +378,8 @@ def peak_regression(frame: pd.DataFrame, *, muscle: str, sweep: str, scope: str 
         if bootstrap and scope == "pooled":
             row.update(bootstrap_peak(frame.assign(angle_deg=frame["angle_deg"]), fit, form=form,
                                       min_trials_for_fatigue=min_trials_for_fatigue,
-                                      n_resamples=bootstrap, seed=seed, confidence=confidence))
+                                      n_resamples=bootstrap, seed=seed, confidence=confidence,
+                                      count_from=count_from))
     terms = []
     subj_of = frame.groupby(frame["group"].astype(str))["subject"].first()
     sess_of = frame.groupby(frame["group"].astype(str))["session"].first() \

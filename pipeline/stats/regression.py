@@ -1,4 +1,4 @@
-"""Forward stepwise linear regression (seed 003 §4.3.8) with statsmodels OLS.
+"""Forward stepwise linear regression (seed 003 §4.3.8) with statsmodels OLS, in two forms.
 
 "The effect of knee angle on isometric muscle performance parameters from Table 4.3.6.2 were
 analysed by Linear Regression using Knee Angle, Knee Angle Squared and Max Torque as predictors …
@@ -11,6 +11,18 @@ variable; they are tried in that order, each added to the model if its coefficie
 fails stops the procedure (the less correlated ones after it are not tried: "entered
 sequentially in descending order"). No predictor entering is a result, reported as the
 intercept-only model with R² = 0, not an error.
+
+The two forms (``form``), both always computed, on the same observations (one per trial):
+
+* ``"subject"`` (the default, headlined): the trials of one subject are not independent, so the
+  coefficients' standard errors are cluster-robust by subject (statsmodels ``cov_type="cluster"``
+  with its small-sample correction G/(G−1)·(N−1)/(N−K)) and every t and F has G − 1 residual
+  degrees of freedom (G subjects): ``unit = "subject"``, ``n_units = G``. Fewer than 3 subjects
+  (G − 1 < 2) is "not estimable"; a candidate model with more parameters than G − 1 is not
+  tried (the cluster-robust covariance has rank at most G − 1).
+* ``"thesis"``: the literal SPSS analysis, ordinary OLS with trials as independent observations
+  (``unit = "trial"``, N − K − 1 degrees of freedom). Kept so the thesis can be reproduced; its p
+  values are optimistic because trials of one subject are correlated, which the row says.
 """
 
 from __future__ import annotations
@@ -21,57 +33,94 @@ import numpy as np
 import pandas as pd
 import statsmodels.api as sm
 
+from .inference import MIN_RESIDUAL_DF, SUBJECT, f_report, spread_is_noise, t_report
+
 PREDICTORS = ("knee_angle_deg", "knee_angle_sq", "max_torque_nm")
-STEP_COLUMNS = ["dv", "step", "predictor", "abs_r", "r", "entered", "coef", "se", "t", "p",
-                "r2", "r2_change", "f_change", "p_f_change", "n", "note"]
-MODEL_COLUMNS = ["dv", "term", "coef", "se", "t", "p", "ci_low", "ci_high", "r2", "r2_adj",
-                 "F", "p_F", "df_model", "df_resid", "n", "predictors", "status"]
+FORMS = ("subject", "thesis")
+STEP_COLUMNS = ["dv", "form", "unit", "n_units", "step", "predictor", "abs_r", "r", "entered",
+                "coef", "se", "t", "df", "p", "r2", "r2_change", "f_change", "p_f_change", "n",
+                "note"]
+MODEL_COLUMNS = ["dv", "form", "unit", "n_units", "term", "coef", "se", "t", "df", "p", "ci_low",
+                 "ci_high", "r2", "r2_adj", "F", "df_model", "df_resid", "p_F", "n",
+                 "predictors", "status", "reason", "report"]
+THESIS_NOTE = ("as in the thesis: trials as independent observations, so p is optimistic "
+               "(trials of one subject are correlated)")
 
 
-def _fit(y: np.ndarray, X: pd.DataFrame):
-    return sm.OLS(y, sm.add_constant(X, has_constant="add")).fit()
+def _fit(y: np.ndarray, X, groups: np.ndarray | None):
+    """OLS; cluster-robust by ``groups`` with t(G − 1) inference when given."""
+    X = sm.add_constant(X, has_constant="add") if X is not None else np.ones((y.size, 1))
+    model = sm.OLS(y, X)
+    if groups is None:
+        return model.fit()
+    return model.fit(cov_type="cluster", use_t=True,
+                     cov_kwds={"groups": groups, "use_correction": True, "df_correction": True})
+
+
+def _df(fit) -> float:
+    return float(getattr(fit, "df_resid_inference", fit.df_resid))
 
 
 def forward_stepwise(data: pd.DataFrame, dv: str, predictors=PREDICTORS, entry_p: float = 0.05,
-                     confidence: float = 0.95) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Steps taken and the final model's coefficients (one row per term) for ``dv``."""
-    cols = [dv, *predictors]
-    d = data[cols].apply(pd.to_numeric, errors="coerce").dropna()
+                     confidence: float = 0.95, form: str = "subject",
+                     subject: str = "subject") -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Steps taken and the final model's coefficients (one row per term) for ``dv``.
+
+    ``form``: ``"subject"`` (cluster-robust by ``data[subject]``, G − 1 df) or ``"thesis"``
+    (trial-level OLS); see the module notes.
+    """
+    cols = [dv, *predictors] + ([subject] if form == "subject" else [])
+    d = data[cols].copy()
+    d[[dv, *predictors]] = d[[dv, *predictors]].apply(pd.to_numeric, errors="coerce")
+    d = d.dropna().reset_index(drop=True)
     n = len(d)
+    groups = pd.factorize(d[subject].astype(str), sort=True)[0] if form == "subject" else None
+    n_units = int(np.unique(groups).size) if groups is not None else n
+    unit = SUBJECT if form == "subject" else "trial"
+    base = {"dv": dv, "form": form, "unit": unit, "n_units": n_units, "n": n}
     steps, model = [], []
-    if n < 3 or float(d[dv].std(ddof=1) if n > 1 else 0.0) == 0.0:
-        status = f"not computed: {n} complete observations" if n < 3 else \
-            f"not computed: {dv} is constant"
-        model.append({"dv": dv, "term": "const", "n": n, "status": status, "predictors": ""})
-        return (pd.DataFrame(steps, columns=STEP_COLUMNS), pd.DataFrame(model, columns=MODEL_COLUMNS))
+
+    def alone(reason):
+        model.append({**base, "term": "const", "status": "not estimable", "reason": reason,
+                      "predictors": ""})
+        return pd.DataFrame(steps, columns=STEP_COLUMNS), pd.DataFrame(model, columns=MODEL_COLUMNS)
+
+    if n < 3:
+        return alone(f"{n} complete observation(s)")
+    if spread_is_noise(d[dv]):
+        return alone(f"{dv} is constant")
+    if form == "subject" and n_units - 1 < MIN_RESIDUAL_DF:
+        return alone(f"{n_units} subject(s): cluster-robust inference over subjects has "
+                     f"{n_units - 1} degree(s) of freedom; at least {MIN_RESIDUAL_DF} are needed")
     y = d[dv].to_numpy(float)
-    r = {p: (float(np.corrcoef(d[p], y)[0, 1]) if d[p].std(ddof=1) > 0 else math.nan)
+    r = {p: (float(np.corrcoef(d[p], y)[0, 1]) if not spread_is_noise(d[p]) else math.nan)
          for p in predictors}
     order = sorted(predictors, key=lambda p: (-abs(r[p]) if np.isfinite(r[p]) else math.inf))
+    max_params = n_units - 1 if form == "subject" else n - MIN_RESIDUAL_DF
     entered: list[str] = []
     r2_prev = 0.0
     for i, p in enumerate(order, start=1):
         cand = [*entered, p]
-        row = {"dv": dv, "step": i, "predictor": p, "abs_r": abs(r[p]), "r": r[p], "n": n,
+        row = {**base, "step": i, "predictor": p, "abs_r": abs(r[p]), "r": r[p],
                "entered": False, "note": ""}
-        if not np.isfinite(r[p]) or n - len(cand) - 1 < 1:
-            row["note"] = "not tried: constant predictor" if not np.isfinite(r[p]) else \
-                "not tried: no residual degrees of freedom"
+        X = d[cand].to_numpy(float)
+        singular = np.linalg.matrix_rank(np.column_stack([np.ones(n), X])) < len(cand) + 1
+        if not np.isfinite(r[p]) or singular or len(cand) + 1 > max_params:
+            row["note"] = ("not tried: constant predictor" if not np.isfinite(r[p]) else
+                           "not tried: singular design (collinear with the predictors entered)"
+                           if singular else
+                           f"not tried: {len(cand) + 1} parameters need more than "
+                           f"{n_units} {unit}s")
             steps.append(row)
             break
-        fit = _fit(y, d[cand])
-        coef, se = float(fit.params[p]), float(fit.bse[p])
-        pv = float(fit.pvalues[p])
-        # F change for one added predictor (= t² of its coefficient)
-        df_resid = float(fit.df_resid)
-        f_change = (fit.rsquared - r2_prev) / ((1 - fit.rsquared) / df_resid) if fit.rsquared < 1 \
-            else math.inf
-        row.update(coef=coef, se=se, t=float(fit.tvalues[p]), p=pv, r2=float(fit.rsquared),
-                   r2_change=float(fit.rsquared - r2_prev), f_change=float(f_change),
-                   p_f_change=pv)
+        fit = _fit(y, d[cand], groups)
+        coef, se, pv = float(fit.params[p]), float(fit.bse[p]), float(fit.pvalues[p])
+        row.update(coef=coef, se=se, t=float(fit.tvalues[p]), df=_df(fit), p=pv,
+                   r2=float(fit.rsquared), r2_change=float(fit.rsquared - r2_prev),
+                   f_change=float(fit.tvalues[p]) ** 2, p_f_change=pv)
         if np.isfinite(pv) and pv < entry_p:
-            row["entered"] = True
             row["note"] = f"entered (p < {entry_p:g})"
+            row["entered"] = True
             entered.append(p)
             r2_prev = float(fit.rsquared)
             steps.append(row)
@@ -79,20 +128,28 @@ def forward_stepwise(data: pd.DataFrame, dv: str, predictors=PREDICTORS, entry_p
             row["note"] = f"not entered (p ≥ {entry_p:g}); stepping stops"
             steps.append(row)
             break
-    final = _fit(y, d[entered]) if entered else sm.OLS(y, np.ones((n, 1))).fit()
+    if form == "thesis":
+        for s in steps:
+            s["note"] = f"{s['note']}; {THESIS_NOTE}"
+    final = _fit(y, d[entered] if entered else None, groups)
     ci = np.asarray(final.conf_int(alpha=1 - confidence))
     params, bse = np.asarray(final.params), np.asarray(final.bse)
     tvals, pvals = np.asarray(final.tvalues), np.asarray(final.pvalues)
-    names = ["const", *entered]
+    df_inf = _df(final)
     status = "ok" if entered else "no predictor entered: intercept-only model"
-    for j, term in enumerate(names):
-        model.append({"dv": dv, "term": term, "coef": float(params[j]),
-                      "se": float(bse[j]), "t": float(tvals[j]),
-                      "p": float(pvals[j]), "ci_low": float(ci[j, 0]),
-                      "ci_high": float(ci[j, 1]), "r2": float(final.rsquared) if entered else 0.0,
+    F = float(np.squeeze(final.fvalue)) if entered else math.nan
+    p_F = float(np.squeeze(final.f_pvalue)) if entered else math.nan
+    for j, term in enumerate(["const", *entered]):
+        model.append({**base, "term": term, "coef": float(params[j]), "se": float(bse[j]),
+                      "t": float(tvals[j]), "df": df_inf, "p": float(pvals[j]),
+                      "ci_low": float(ci[j, 0]), "ci_high": float(ci[j, 1]),
+                      "r2": float(final.rsquared) if entered else 0.0,
                       "r2_adj": float(final.rsquared_adj) if entered else 0.0,
-                      "F": float(final.fvalue) if entered else math.nan,
-                      "p_F": float(final.f_pvalue) if entered else math.nan,
-                      "df_model": float(final.df_model), "df_resid": float(final.df_resid),
-                      "n": n, "predictors": " + ".join(entered), "status": status})
+                      "F": F, "df_model": float(final.df_model), "df_resid": df_inf, "p_F": p_F,
+                      "predictors": " + ".join(entered), "status": status,
+                      "reason": THESIS_NOTE if form == "thesis" else "",
+                      "report": t_report(float(tvals[j]), df_inf, float(pvals[j]), n=n_units,
+                                         unit=unit)
+                      + (f"; model {f_report(F, float(final.df_model), df_inf, p_F)}, "
+                         f"R² = {final.rsquared:.2f}" if entered and j == 0 else "")})
     return pd.DataFrame(steps, columns=STEP_COLUMNS), pd.DataFrame(model, columns=MODEL_COLUMNS)

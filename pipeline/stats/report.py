@@ -11,14 +11,18 @@ import pandas as pd
 
 from ..report import Tables, figure_html, table_html
 
-ANOVA_SHOWN = ["analysis", "dv", "levels", "n_subjects", "n_excluded", "F", "df1", "df2",
-               "eps_gg", "df1_gg", "df2_gg", "mauchly_w", "mauchly_p", "correction", "p_unc",
-               "p_gg", "p", "np2", "ng2", "status"]
-CONTRAST_SHOWN = ["analysis", "dv", "kind", "contrast", "n", "mean_difference", "t", "df", "F",
-                  "p", "p_holm", "cohen_d", "status"]
-PEAK_SHOWN = ["muscle", "sweep", "status", "n_trials", "n_subject_days", "dof", "a", "b",
-              "peak_mod360_deg", "se_delta_deg", "ci_low_deg", "ci_high_deg", "boot_ci_low_deg",
-              "boot_ci_high_deg", "error_a_deg", "error_b_deg", "corr_ab", "form", "message"]
+ANOVA_SHOWN = ["analysis", "dv", "levels", "unit", "n_units", "n_excluded", "status", "report",
+               "reason", "mauchly_w", "mauchly_p", "mauchly_status"]
+CONTRAST_SHOWN = ["analysis", "dv", "kind", "contrast", "unit", "n_units", "mean_difference",
+                  "ci_low", "ci_high", "status", "report", "reason"]
+REGRESSION_SHOWN = ["dv", "form", "term", "coef", "se", "ci_low", "ci_high", "unit", "n_units",
+                    "status", "report", "reason"]
+PEAK_SHOWN = ["muscle", "sweep", "status", "n_trials", "n_subject_days", "unit", "n_units",
+              "df_inference", "peak_mod360_deg", "se_delta_deg", "ci_low_deg", "ci_high_deg",
+              "interval_status", "boot_ci_low_deg", "boot_ci_high_deg", "error_a_deg",
+              "error_b_deg", "corr_ab", "form", "message"]
+AGREEMENT_TEST_SHOWN = ["muscle", "variant_a", "variant_b", "unit", "n_units", "n_trials",
+                        "mean_sq_a", "mean_sq_b", "status", "report", "reason"]
 
 
 def _cols(frame: pd.DataFrame, cols) -> pd.DataFrame:
@@ -56,8 +60,9 @@ def peak_figure(peaks: pd.DataFrame, points: pd.DataFrame):
             if np.isfinite(r["peak_deg"]):
                 ax.axvline(r["peak_deg"], color="#c00000", lw=1.0,
                            label=f"peak {r['peak_mod360_deg']:.1f}°")
-                ax.axvspan(r["ci_low_deg"], r["ci_high_deg"], color="#c00000", alpha=0.12,
-                           lw=0, label="95 % CI (delta)")
+                if np.isfinite(r["ci_low_deg"]) and np.isfinite(r["ci_high_deg"]):
+                    ax.axvspan(r["ci_low_deg"], r["ci_high_deg"], color="#c00000", alpha=0.12,
+                               lw=0, label="95 % CI (delta, by subject)")
                 for edge in (r["boot_ci_low_deg"], r["boot_ci_high_deg"]):
                     if np.isfinite(edge):
                         ax.axvline(edge, color="#c00000", lw=0.7, ls="--")
@@ -75,8 +80,11 @@ def stats_section(tables: Tables) -> str | None:
     if anova is None:
         return None
     parts = ["<h2>Statistics</h2><p>Seed 003 §4.3.8 and §4.4.4 (pingouin, statsmodels, scipy; "
-             "docs/methods.md §7). The p used is Greenhouse–Geisser corrected where Mauchly's "
-             "test rejects sphericity (or cannot be computed).</p>"]
+             "docs/methods.md §7). Every test is over subjects, the independent unit (trials "
+             "are averaged within their subject, or enter nested in it); a test the data cannot "
+             "support is marked <em>not estimable</em> with the reason. The p used is "
+             "Greenhouse–Geisser corrected where Mauchly's test rejects sphericity (or is not "
+             "estimable); contrasts are judged on Holm-adjusted p.</p>"]
     if len(anova):
         parts.append("<h3>Repeated-measures ANOVAs</h3>" + table_html(_cols(anova, ANOVA_SHOWN)))
     exc = tables.get("stats_exclusions")
@@ -87,13 +95,17 @@ def stats_section(tables: Tables) -> str | None:
         parts.append("<h3>Planned contrasts</h3>" + table_html(_cols(con, CONTRAST_SHOWN)))
     reg = tables.get("stats_regression")
     if reg is not None and len(reg):
-        parts.append("<h3>Forward stepwise regressions (Table 4.3.6.2 parameters)</h3>"
-                     + table_html(_cols(reg, ["dv", "term", "coef", "se", "t", "p", "ci_low",
-                                              "ci_high", "r2", "r2_adj", "n", "status"])))
+        parts.append("<h3>Forward stepwise regressions (Table 4.3.6.2 parameters)</h3><p>Form "
+                     "<em>subject</em>: one observation per trial, standard errors cluster-robust "
+                     "by subject, t with subjects − 1 degrees of freedom. Form <em>thesis</em>: "
+                     "the thesis's trial-level OLS, shown for comparison; its p treats trials as "
+                     "independent and is optimistic.</p>"
+                     + table_html(_cols(reg, REGRESSION_SHOWN)))
     steps = tables.get("stats_regression_steps")
     if steps is not None and len(steps):
-        parts.append("<h4>Steps</h4>" + table_html(_cols(steps, ["dv", "step", "predictor", "r",
-                                                                "entered", "p", "r2",
+        parts.append("<h4>Steps</h4>" + table_html(_cols(steps, ["dv", "form", "step",
+                                                                "predictor", "r", "entered",
+                                                                "t", "df", "p", "r2",
                                                                 "r2_change", "note"])))
     peaks = tables.get("stats_peak_angles")
     if peaks is not None and len(peaks):
@@ -118,7 +130,9 @@ def stats_section(tables: Tables) -> str | None:
                      + table_html(agreement_summary(agree)))
         tests = tables.get("stats_agreement_tests")
         if tests is not None and len(tests):
-            parts.append("<h4>Paired t-tests on squared differences</h4>" + table_html(tests))
+            parts.append("<h4>Model variants compared over subjects (paired t-tests on each "
+                         "subject's mean squared difference)</h4>"
+                         + table_html(_cols(tests, AGREEMENT_TEST_SHOWN)))
     else:
         parts.append("<p class='note'>Model agreement: no modelled crank-torque profiles "
                      "(see the qa table).</p>")
