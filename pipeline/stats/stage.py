@@ -36,7 +36,7 @@ from ..runner import Context, Stage, qa_rows
 from . import agreement as agr
 from .anova import ANOVA_COLUMNS, CONTRAST_COLUMNS, EXCLUSION_COLUMNS, contrasts, rm_anova
 from .peaks import PEAK_COLUMNS, POINT_COLUMNS, TERM_COLUMNS, peak_regression
-from .regression import MODEL_COLUMNS, PREDICTORS, STEP_COLUMNS, forward_stepwise
+from .regression import FORMS, MODEL_COLUMNS, PREDICTORS, STEP_COLUMNS, forward_stepwise
 from .settings import StatsSettings, from_study
 
 FATIGUE_VARIABLES = ("net_torque_nm", "rise_delay_ms", "rt50_ms", "rt95_ms", "rr50_nm_per_s",
@@ -131,9 +131,9 @@ def model_anovas(agree: pd.DataFrame, s: StatsSettings, qa: list):
 # Regression
 
 
-def regression_data(contractions: pd.DataFrame, unit: str = "trial") -> pd.DataFrame:
-    """Included isometric contractions (isometric session, velocity 0) with knee angle², per
-    trial (means) or per contraction."""
+def regression_data(contractions: pd.DataFrame) -> pd.DataFrame:
+    """Included isometric contractions (isometric session, velocity 0) averaged per trial, with
+    knee angle²: one observation per trial, nested in its subject."""
     c = contractions
     sel = c["included"].astype(bool) if "included" in c.columns else pd.Series(True, c.index)
     if "session" in c.columns:
@@ -142,32 +142,35 @@ def regression_data(contractions: pd.DataFrame, unit: str = "trial") -> pd.DataF
         sel &= pd.to_numeric(c["velocity_dps"], errors="coerce").fillna(0) == 0
     c = c[sel]
     cols = [x for x in ("knee_angle_deg", "max_torque_nm", *REGRESSION_VARIABLES) if x in c.columns]
-    if unit == "trial":
-        c = c.groupby(["subject", "session", "trial"], as_index=False)[cols].mean()
-    else:
-        c = c[["subject", "session", "trial", *cols]].copy()
+    c = c.groupby(["subject", "session", "trial"], as_index=False)[cols].mean()
     c["knee_angle_sq"] = c["knee_angle_deg"] ** 2
     return c.reset_index(drop=True)
 
 
 def regressions(tables, s: StatsSettings, qa: list):
+    """Both forms of every stepwise regression (:mod:`.regression`): over subjects (cluster-robust,
+    the default) and as in the thesis (trial-level OLS)."""
     con = tables.get("biodex_contractions")
     if con is None or con.empty or "knee_angle_deg" not in con.columns:
         _qa(qa, "stats/regression", "regression_input", "warn",
             "biodex_contractions is missing: the stepwise regressions are not computed")
         return pd.DataFrame(columns=STEP_COLUMNS), pd.DataFrame(columns=MODEL_COLUMNS)
-    data = regression_data(con, s.regression_unit)
+    data = regression_data(con)
+    headline = "subject" if s.regression_unit == "subject" else "thesis"
     steps, models = [], []
     for dv in REGRESSION_VARIABLES:
         if dv not in data.columns:
             continue
-        st, mo = forward_stepwise(data, dv, PREDICTORS, s.entry_p, s.confidence)
-        steps.append(st)
-        models.append(mo)
-        status = mo["status"].iloc[0]
-        if status != "ok":
-            _qa(qa, f"stats/regression/{dv}", "regression_outcome",
-                "pass" if status.startswith("no predictor") else "warn", f"{dv}: {status}")
+        for form in FORMS:
+            st, mo = forward_stepwise(data, dv, PREDICTORS, s.entry_p, s.confidence, form=form)
+            steps.append(st)
+            models.append(mo)
+            status = mo["status"].iloc[0]
+            if form == headline and status != "ok":
+                reason = mo["reason"].iloc[0]
+                _qa(qa, f"stats/regression/{dv}", "regression_outcome",
+                    "pass" if status.startswith("no predictor") else "warn",
+                    f"{dv} ({form} form): {status}" + (f" — {reason}" if reason else ""))
     return (pd.concat(steps, ignore_index=True) if steps else pd.DataFrame(columns=STEP_COLUMNS),
             pd.concat(models, ignore_index=True) if models else pd.DataFrame(columns=MODEL_COLUMNS))
 
@@ -179,9 +182,12 @@ def regressions(tables, s: StatsSettings, qa: list):
 def peak_data(trials: pd.DataFrame, muscle: str, sweep: str, angle_source: str
               ) -> tuple[pd.DataFrame, int]:
     """The included active trials of one muscle's sweep with their firing angle and power;
-    also how many were dropped for a missing angle or power."""
+    also how many were dropped for a missing angle or power. ``cycling_trials.sweep`` holds
+    "+"-joined sweeps (pipeline/cycling/sweeps.py): "onset+offset", where the two sweeps meet,
+    is a trial of both regressions."""
     t = trials
-    sel = (t["sweep"].astype(str) == sweep) & (t["muscle"].astype(str) == muscle)
+    tokens = t["sweep"].where(t["sweep"].notna(), "").astype(str).str.split("+", regex=False)
+    sel = tokens.map(lambda parts: sweep in parts).astype(bool) & (t["muscle"].astype(str) == muscle)
     if "included" in t.columns:
         sel &= t["included"].astype(bool)
     if "active" in t.columns:
@@ -207,7 +213,8 @@ def peak_angles(tables, s: StatsSettings, qa: list):
     rows, terms, points = [], [], []
     if trials is None or trials.empty or "sweep" not in trials.columns:
         _qa(qa, "stats/peaks", "peak_input", "warn",
-            "cycling_trials (with a sweep column) is missing: no peak firing angles")
+            "cycling_trials is missing (no cycling trials) or has no sweep column (written "
+            "before nmes inferred sweeps: run `nmes run` again): no peak firing angles")
         return (pd.DataFrame(columns=PEAK_COLUMNS), pd.DataFrame(columns=TERM_COLUMNS),
                 pd.DataFrame(columns=POINT_COLUMNS))
     for i, muscle in enumerate(MUSCLES):
@@ -223,7 +230,8 @@ def peak_angles(tables, s: StatsSettings, qa: list):
                 data, muscle=muscle, sweep=sweep, scope="pooled", group_label="all",
                 form=s.fatigue_form, angle_source=s.angle_source,
                 min_trials_for_fatigue=s.min_trials_for_fatigue, confidence=s.confidence,
-                bootstrap=s.bootstrap_resamples, seed=s.bootstrap_seed + 10 * i + j)
+                bootstrap=s.bootstrap_resamples, seed=s.bootstrap_seed + 10 * i + j,
+                count_from=s.trial_count_from)
             rows.append(row); terms += tm; points.append(pts)
             if row["status"] != "peak":
                 _qa(qa, key, "peak_angle", "warn", f"{muscle} {sweep} (pooled): {row['status']}"
@@ -239,7 +247,8 @@ def peak_angles(tables, s: StatsSettings, qa: list):
                     g, muscle=muscle, sweep=sweep, scope="subject_day", group_label=group,
                     form=s.fatigue_form, angle_source=s.angle_source,
                     min_trials_for_fatigue=s.min_trials_for_fatigue, confidence=s.confidence,
-                    centre=centre if np.isfinite(centre) else None)
+                    centre=centre if np.isfinite(centre) else None,
+                    count_from=s.trial_count_from)
                 rows.append(r)
     return (pd.DataFrame(rows, columns=PEAK_COLUMNS),
             pd.DataFrame(terms, columns=TERM_COLUMNS),
@@ -270,11 +279,14 @@ def compute(tables, settings: StatsSettings | None = None) -> dict[str, pd.DataF
     for _, r in anova.iterrows():
         key = f"stats/anova/{r['analysis']}/{r['dv']}"
         if r["status"] != "ok":
-            _qa(qa, key, "anova", "warn", f"{r['analysis']} ({r['dv']}): {r['message']}")
+            _qa(qa, key, "anova", "warn", f"{r['analysis']} ({r['dv']}): {r['status']} — "
+                f"{r['reason']}")
         elif r["sphericity_violated"] or not r["sphericity_testable"]:
+            why = "Mauchly's test rejects sphericity" if r["sphericity_violated"] else \
+                f"Mauchly's test {r['mauchly_status']}"
             _qa(qa, key, "sphericity", "warn",
-                f"{r['analysis']} ({r['dv']}): Greenhouse–Geisser corrected p used "
-                f"({r['correction']}), ε = {r['eps_gg']:.3f}", r["mauchly_p"], s.sphericity_alpha)
+                f"{r['analysis']} ({r['dv']}): Greenhouse–Geisser corrected p used ({why}), "
+                f"ε = {r['eps_gg']:.3f}", r["mauchly_p"], s.sphericity_alpha)
     exclusions = pd.DataFrame(excs, columns=EXCLUSION_COLUMNS)
     for _, e in exclusions.iterrows():
         _qa(qa, f"stats/anova/{e['analysis']}/{e['dv']}", "listwise_exclusion", "warn",
@@ -353,6 +365,10 @@ def stats_json(tables, settings: StatsSettings | None = None) -> dict:
         out["anova"].append(rec)
     reg = tables.get("stats_regression")
     steps = tables.get("stats_regression_steps")
+    headline = "subject" if (settings or StatsSettings()).regression_unit == "subject" else "thesis"
+    if reg is not None and len(reg) and "form" in reg.columns:
+        reg = reg[reg["form"] == headline]
+        steps = steps[steps["form"] == headline] if steps is not None and len(steps) else steps
     if reg is not None and len(reg):
         for dv, g in reg.groupby("dv", sort=False):
             st = steps[steps["dv"] == dv] if steps is not None and len(steps) else None
