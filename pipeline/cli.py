@@ -1,8 +1,13 @@
 """The ``nmes`` command line: thin wrappers over the stage functions.
 
 Exit status: 0 when everything was processed, 1 when some trials failed (the rest were processed),
-2 when the study itself is unusable (bad settings or tables) or the command was misused, 3 when a
-stage failed on a bug (reported; the other stages' tables are still written).
+2 when the study itself is unusable (bad settings or tables), an output folder cannot be used
+(one nmes does not own, a root that is a file or not writable: docs/output-layout.md) or the
+command was misused, 3 when a stage failed on a bug (reported; the other stages' tables are still
+written).
+
+A user error is a :class:`~pipeline.tables.UserError`, raised where it is found and reported by
+the one handler of :class:`NmesGroup`: one ``nmes: ...`` line and its exit status, no traceback.
 """
 
 from __future__ import annotations
@@ -16,13 +21,27 @@ from .cycling.commands import residuals, trial_figure_options
 from .models.commands import model
 from .stats.commands import stats
 from .study import BIODEX_SESSIONS, StudyError, is_cycling, load_study, settings_reference
+from .tables import UserError
 
 EXIT_TRIAL_FAILED = 1
 EXIT_STUDY_INVALID = 2
 EXIT_INTERNAL_ERROR = 3
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+class NmesGroup(click.Group):
+    """The ``nmes`` group: the one place a :class:`~pipeline.tables.UserError` from any command
+    becomes its one-line message and exit status."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except UserError as exc:
+            for line in str(exc).splitlines() or [type(exc).__name__]:
+                click.echo(f"nmes: {line}", err=True)
+            ctx.exit(exc.exit_status)
+
+
+@click.group(cls=NmesGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="nmes")
 def main():
     """nmes: process NMES/FES knee-extension and cycling studies from raw files to a report."""
@@ -47,23 +66,26 @@ def _load_or_exit(study_dir: Path):
 @main.command()
 @click.argument("study_dir", type=click.Path(file_okay=False, path_type=Path),
                 default=Path("raw/example"))
-@click.option("--processed", "processed_root", type=click.Path(file_okay=False, path_type=Path),
+# not click's file_okay=False: an output root that is a file is nmes's own one-line error
+@click.option("--processed", "processed_root", type=click.Path(path_type=Path),
               default=Path("processed"), show_default=True,
               help="Folder for processed tables (a subfolder per study).")
-@click.option("--reports", "reports_root", type=click.Path(file_okay=False, path_type=Path),
+@click.option("--reports", "reports_root", type=click.Path(path_type=Path),
               default=Path("reports"), show_default=True,
               help="Folder for reports (a subfolder per study).")
 @click.option("--quiet", is_flag=True, help="No progress bar and no summary.")
 def run(study_dir: Path, processed_root: Path, reports_root: Path, quiet: bool):
     """Process STUDY_DIR (default raw/example) into processed/<study>/ and reports/<study>/."""
     from .report import build_report
-    from .runner import run_stages
+    from .runner import output_folders, run_stages
     from .stages import STAGES
 
     study = _load_or_exit(study_dir)
+    # both folders checked before anything runs: a refusal leaves everything as it was
+    _, reports_dir = output_folders(study, processed_root, reports_root)
     ctx, out_dir = run_stages(study, STAGES, processed_root, progress=not quiet)
     ctx.print_repeats()
-    report = build_report(out_dir, Path(reports_root) / study.name, study.name)
+    report = build_report(out_dir, reports_dir, study.name)
     if not quiet:
         n = len(study.trials)
         click.echo(f"{study.name}: {n - len(ctx.failed_trials)} of {n} trials processed; "
@@ -185,17 +207,24 @@ def inspect(trial_id: str, study_dir: Path, out_path: Path | None):
 
 @main.command()
 def settings():
-    """Print every study.toml setting with its default and meaning."""
+    """Print every study.toml setting with its default and meaning.
+
+    Keys where nmes's default departs from the thesis (seed 003) on purpose are marked with the
+    thesis's value, which ``[study] preset = "thesis"`` restores, and the reason."""
+    def shown(value):
+        return (f'"{value}"' if isinstance(value, str) else
+                str(list(value)) if isinstance(value, tuple) else str(value))
+
     section = None
     for row in settings_reference():
         name, key = row["key"].split(".", 1)
         if name != section:
             section = name
             click.echo(f"\n[{name}]")
-        default = row["default"]
-        shown = (f'"{default}"' if isinstance(default, str) else
-                 str(list(default)) if isinstance(default, tuple) else str(default))
-        click.echo(f"{key} = {shown:<14}  # {row['doc']}")
+        click.echo(f"{key} = {shown(row['default']):<14}  # {row['doc']}")
+        if row["thesis"] is not None:
+            click.echo(f"{'':<{len(key) + 17}}  # thesis (preset = \"thesis\"): "
+                       f"{shown(row['thesis'])} — {row['why']}")
 
 
 @main.command()

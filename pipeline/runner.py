@@ -23,7 +23,8 @@ import pandas as pd
 
 from . import io as rawio
 from .study import Study
-from .tables import _umask, write_json, write_table
+from .tables import (UserError, _umask, check_output_folder, claim_output_folder,
+                     is_nmes_file, output_errors, write_json, write_marker, write_table)
 
 QA_COLUMNS = ["trial_id", "subject", "session", "trial", "stage", "check", "status", "value",
               "limit", "message"]
@@ -41,24 +42,27 @@ def qa_rows(rows: list[dict]) -> pd.DataFrame:
 def rewrite_stage_tables(processed: Path, stage: str, tables: dict[str, pd.DataFrame]) -> None:
     """Write one stage's recomputed tables into an existing processed folder (``nmes stats``,
     ``nmes model compare``): each table replaced atomically, and that stage's rows of ``qa``
-    (``tables["qa"]``) replacing the ones the last run wrote."""
+    (``tables["qa"]``) replacing the ones the last run wrote. ``processed`` must be a folder nmes
+    owns (an earlier version's is adopted and marked): otherwise :class:`UserError`."""
     from .tables import read_table
 
+    claim_output_folder(processed, "processed")   # an nmes folder, or a refusal (UserError)
     tables = dict(tables)
     qa_new = tables.pop("qa", qa_rows([]))
-    for name, frame in tables.items():
-        write_table(processed, name, frame)
-    qa = read_table(processed, "qa")
-    if qa is not None and "stage" in qa.columns:
-        mine = (qa["stage"] == stage).to_numpy()
-        at = int(np.argmax(mine)) if mine.any() else len(qa)     # where the run put them
-        keep = qa[~mine]
-        before, after = keep[keep.index < at], keep[keep.index >= at]
-        parts = [p for p in (before, qa_new, after) if len(p)]
-        qa = pd.concat(parts, ignore_index=True) if parts else qa_rows([])
-    else:
-        qa = qa_new
-    write_table(processed, "qa", qa)
+    with output_errors(processed):
+        for name, frame in tables.items():
+            write_table(processed, name, frame)
+        qa = read_table(processed, "qa")
+        if qa is not None and "stage" in qa.columns:
+            mine = (qa["stage"] == stage).to_numpy()
+            at = int(np.argmax(mine)) if mine.any() else len(qa)     # where the run put them
+            keep = qa[~mine]
+            before, after = keep[keep.index < at], keep[keep.index >= at]
+            parts = [p for p in (before, qa_new, after) if len(p)]
+            qa = pd.concat(parts, ignore_index=True) if parts else qa_rows([])
+        else:
+            qa = qa_new
+        write_table(processed, "qa", qa)
 
 
 INTERNAL_TRIAL_COLUMNS = ("path", "path_c1", "path_calibration", "valid")
@@ -171,6 +175,33 @@ class RunResult:
         return not self.failed_trials
 
 
+def output_folders(study: Study, processed_root: Path, reports_root: Path) -> tuple[Path, Path]:
+    """``processed_root/<study>/`` and ``reports_root/<study>/``, checked before anything runs.
+
+    Raises :class:`~pipeline.tables.UserError` (one line, exit status 2) when either cannot be
+    used: an existing folder nmes does not own (:func:`~pipeline.tables.check_output_folder`), a
+    root that is a file, the two being the same folder or one inside the other, or a folder inside
+    the study folder (nmes never writes under it).
+    """
+    folders = {"processed": Path(processed_root) / study.name,
+               "reports": Path(reports_root) / study.name}
+    study_root = Path(study.root).resolve()
+    for kind, folder in folders.items():
+        root = folder.parent
+        if root.exists() and not root.is_dir():
+            raise UserError(f"cannot use {root} as the --{kind} folder: it is a file")
+        if folder.resolve().is_relative_to(study_root):
+            raise UserError(f"{folder} is inside the study folder {study_root}, which nmes never "
+                            f"writes into; pass --{kind} with a folder outside it")
+        check_output_folder(folder, kind)
+    a, b = (f.resolve() for f in folders.values())
+    if a.is_relative_to(b) or b.is_relative_to(a):         # the same folder, or one in the other
+        raise UserError(f"--processed and --reports give overlapping folders "
+                        f"({folders['processed']} and {folders['reports']}); each must be a "
+                        "folder of its own")
+    return folders["processed"], folders["reports"]
+
+
 def run_stages(study: Study, stages: list[Stage], processed_root: Path,
                progress: bool = False) -> tuple[Context, Path]:
     """Run ``stages`` in order and write their tables to ``processed_root/<study>/``.
@@ -180,17 +211,27 @@ def run_stages(study: Study, stages: list[Stage], processed_root: Path,
     complete set of tables, never a mixture. A stage that raises (a bug, not bad data: bad data is
     reported per trial) is reported on stderr and in ``qa``; later stages that need its tables are
     skipped, the others still run, and ``ctx.stage_errors`` says what happened.
+
+    The target must be absent or a folder nmes owns (docs/output-layout.md); otherwise, and when
+    the outputs cannot be written (permission denied, a root that is a file, a full disk), this
+    raises :class:`~pipeline.tables.UserError` and leaves the target as it was.
     """
+    if Path(study.name).name != study.name or study.name in ("", ".", ".."):
+        # load_study refuses such names (a Problem on study.name); a Study built otherwise is a bug
+        raise ValueError(f"study name {study.name!r} is not one folder name")
     final = Path(processed_root) / study.name
-    final.parent.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(prefix=f".{study.name}.", suffix=".tmp", dir=final.parent))
-    try:
-        os.chmod(work, 0o777 & ~_umask())
-        ctx = _run_into(study, stages, work, progress)
-        _replace_folder(work, final)
-    except BaseException:
-        shutil.rmtree(work, ignore_errors=True)
-        raise
+    with output_errors(final):
+        check_output_folder(final, "processed")     # before the work, so a refusal costs nothing
+        final.parent.mkdir(parents=True, exist_ok=True)
+        work = Path(tempfile.mkdtemp(prefix=f".{study.name}.", suffix=".tmp", dir=final.parent))
+        try:
+            os.chmod(work, 0o777 & ~_umask())
+            write_marker(work, "processed")
+            ctx = _run_into(study, stages, work, progress)
+            _replace_folder(work, final)
+        except BaseException:
+            shutil.rmtree(work, ignore_errors=True)   # made by mkdtemp above: all of it is ours
+            raise
     return ctx, final
 
 
@@ -201,7 +242,7 @@ def _run_into(study: Study, stages: list[Stage], out_dir: Path, progress: bool) 
         if problem.trial_id is not None:
             ctx.report_failure(problem.trial_id, str(problem))
         elif problem.warning:
-            print(f"nmes: {study.root.name}/{problem}", file=sys.stderr)
+            print(f"nmes: {study.root}/{problem}", file=sys.stderr)
             qa_parts.append(qa_rows([{"trial_id": "", "subject": "", "session": "",
                                       "trial": pd.NA, "stage": "study", "check": "study_warning",
                                       "status": "warn", "message": str(problem)}]))
@@ -246,12 +287,34 @@ def _run_into(study: Study, stages: list[Stage], out_dir: Path, progress: bool) 
 
 
 def _replace_folder(new: Path, final: Path) -> None:
-    """``new`` takes ``final``'s place; the old folder is removed only after the rename."""
-    if final.exists():
-        old = final.with_name(f".{final.name}.old-{os.getpid()}")
-        shutil.rmtree(old, ignore_errors=True)
-        os.replace(final, old)
+    """``new`` takes ``final``'s place; the old folder is removed only after the rename.
+
+    ``final`` is checked again first (a file saved into it during the run is refused, not lost).
+    The old folder is moved to a fresh ``.<study>.old-XXXXXXXX`` beside it and put back if the
+    second rename fails, so the previous complete outputs are never lost; it is then emptied of
+    nmes's files only (:func:`_remove_old`).
+    """
+    if not check_output_folder(final, "processed"):
         os.replace(new, final)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
+        return
+    # a fresh empty folder reserves the name; rename() replaces an empty folder atomically (POSIX)
+    old = Path(tempfile.mkdtemp(prefix=f".{final.name}.old-", dir=final.parent))
+    os.rename(final, old)
+    try:
         os.replace(new, final)
+    except BaseException:
+        os.rename(old, final)
+        raise
+    _remove_old(old)
+
+
+def _remove_old(old: Path) -> None:
+    """Delete the files nmes wrote in ``old`` (a replaced processed folder), then ``old`` itself;
+    anything else (only possible if added between the check and the rename) is kept, and said."""
+    for entry in os.scandir(old):
+        if is_nmes_file("processed", entry.name) and entry.is_file(follow_symlinks=False):
+            os.unlink(entry.path)
+    try:
+        os.rmdir(old)
+    except OSError:
+        print(f"nmes: kept {old}: it holds files nmes did not write", file=sys.stderr)

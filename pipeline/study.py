@@ -38,6 +38,10 @@ class StudySection:
     """``[study]``: names and the two tables (paths relative to the study folder)."""
 
     name: str = _setting("", doc="study name; the folder's name when empty")
+    preset: str = _setting(
+        "", choices=("", "thesis"),
+        doc='"thesis": every setting where nmes departs from seed 003 on purpose takes the '
+            "thesis's value (keys given in study.toml still win; `nmes settings` marks them)")
     description: str = _setting("", doc="free text shown in the report")
     subjects: str = _setting("subjects.csv", doc="subject table (raw-formats §4)")
     trials: str = _setting("trials.csv", doc="trial table (raw-formats §4)")
@@ -194,8 +198,15 @@ class StatsSettings:
     active_torque_column: str = _setting(
         "net_torque_nm", choices=("net_torque_nm", "active_torque_nm"),
         doc="dependent variable of the active torque–velocity ANOVA")
-    regression_unit: str = _setting("trial", choices=("trial", "contraction"),
-                                    doc="unit of the stepwise regressions")
+    regression_unit: str = _setting(
+        "subject", choices=("subject", "trial"),
+        doc='independent unit of the stepwise regressions: "subject" (trial means, '
+            'cluster-robust by subject, t with G − 1 df) or "trial" (as in the thesis); both are '
+            "written, this one is headlined")
+    trial_count_from: str = _setting(
+        "sweep", choices=("sweep", "day"),
+        doc='Eq. 4.4.4.3 fatigue term: trials counted from each subject-day\'s first trial of the '
+            'sweep, or "day": the day\'s own trial numbers (the thesis)')
     model_variant: str = _setting("literature",
                                   doc="model variant whose r enters the model-performance ANOVA")
     n_representative_angles: int = _setting(
@@ -277,6 +288,37 @@ def _check_value(key: str, value, hint, meta) -> tuple[object, str | None]:
     return value, None
 
 
+#: ``[study] preset = "thesis"``: every choice where nmes departs from seed 003 on purpose, with
+#: the thesis's value and why nmes's default differs (docs/methods.md §10 lists them).
+THESIS_PRESET = {
+    "biodex.min_stim_lead_ms": (
+        100.0, "seed 003 §4.3.7 used 100 ms; seed 000 §2, the paper on the same data, states "
+               "300 ms, which leaves the torque at the reference angle free of the rise"),
+    "cycling.velocity_source": (
+        "ergometer", "003 §4.4.4 multiplied by the spline-interpolated ergometer velocity; the "
+                     "derivative of the merged crank angle is on Computer 2's own clock and "
+                     "free of the velocity channel's lag"),
+    "cycling.session_clock": (
+        "trial", "003 §4.4.3 matched each trial on its own switch pulses; the session's clock "
+                 "line is more precise where a trial has few pairs"),
+    "cycling.drift_fit": (
+        "none", "the thesis applied no clock drift; the two computers' clocks drift by tens of "
+                "ppm, a few ms over a session"),
+    "stats.fatigue_form": (
+        "additive", "Eq. 4.4.4.3 as printed adds e^(d·trial), which cannot scale with strength; "
+                    "fatigue scales force, so nmes multiplies"),
+    "stats.trial_count_from": (
+        "day", "counting trials through the day makes late sweeps' e^(d·trial) ill-conditioned "
+               "(not estimable is then a possible outcome)"),
+    "stats.angle_source": (
+        "set", "the thesis regressed on the set firing angles; the measured switching angle is "
+               "where stimulation really started, a few degrees after the set one"),
+    "stats.regression_unit": (
+        "trial", "003 §4.3.8's SPSS regressions treated trials as independent; trials of one "
+                 "subject are not, so nmes headlines the subject-level form"),
+}
+
+
 #: Keys that earlier versions accepted and that no longer do anything: a warning, not an error,
 #: so that an existing study.toml still runs.
 RETIRED_KEYS = {
@@ -320,19 +362,27 @@ def parse_settings(raw: dict, source: str = "study.toml") -> tuple[Settings, lis
                 problems.append(Problem(source, problem, key=full))
             else:
                 values[key] = checked
+        preset = sections["study"].preset if "study" in sections else values.get("preset", "")
+        for full, (value, _) in THESIS_PRESET.items() if preset == "thesis" else ():
+            section, key = full.split(".", 1)
+            if section == name and key not in given:   # a key set in study.toml wins
+                values[key] = value
         sections[name] = cls(**values)
     return Settings(**sections), problems
 
 
 def settings_reference() -> list[dict]:
-    """Every setting with its default and meaning, for ``nmes settings`` and the docs."""
+    """Every setting with its default, its meaning and, where nmes departs from seed 003 on
+    purpose, the thesis's value and why (``thesis``, ``why``), for ``nmes settings`` and the
+    docs."""
     rows = []
     defaults = Settings()
     for name, cls in SECTIONS.items():
         for f in dataclasses.fields(cls):
-            rows.append({"key": f"{name}.{f.name}", "default": getattr(getattr(defaults, name),
-                                                                     f.name),
-                         "doc": f.metadata.get("doc", "")})
+            key = f"{name}.{f.name}"
+            thesis, why = THESIS_PRESET.get(key, (None, ""))
+            rows.append({"key": key, "default": getattr(getattr(defaults, name), f.name),
+                         "doc": f.metadata.get("doc", ""), "thesis": thesis, "why": why})
     return rows
 
 
@@ -500,6 +550,36 @@ def _infer_type(text: pd.Series) -> pd.Series:
     return text
 
 
+#: The longest study name, in UTF-8 bytes: nmes's temporary folders add about 20 characters to it
+#: and most file systems allow 255 (docs/output-layout.md).
+STUDY_NAME_MAX_BYTES = 200
+
+
+def _folder_name(root: Path) -> str:
+    """The study folder's own name: ``.``, ``..`` and ``a/..`` name the folder they lead to."""
+    return root.name if root.name not in ("", ".", "..") else root.resolve().name
+
+
+def study_name_problem(name: str) -> str | None:
+    """Why ``name`` cannot name the study's output folders (``processed/<name>/``,
+    ``reports/<name>/``), or ``None`` when it is one safe path component: not empty, not ``.`` or
+    ``..``, no ``/`` or ``\\``, no control character (NUL, newline), no leading ``.`` (hidden
+    names are nmes's temporary folders), at most :data:`STUDY_NAME_MAX_BYTES` bytes."""
+    if not name.strip():
+        return "is empty"
+    if name in (".", ".."):
+        return "names a folder relative to another (itself or its parent), not a folder of its own"
+    if "/" in name or "\\" in name:
+        return "contains a path separator ('/' or '\\')"
+    if any(ord(c) < 32 or ord(c) == 127 for c in name):
+        return "contains a control character"
+    if name.startswith("."):
+        return "starts with '.' (nmes's temporary folders do)"
+    if len(name.encode("utf-8", errors="replace")) > STUDY_NAME_MAX_BYTES:
+        return f"is longer than {STUDY_NAME_MAX_BYTES} bytes"
+    return None
+
+
 def load_study(root: Path | str) -> Study:
     """Read and validate a study folder; never raises for a problem in the data (see ``problems``).
 
@@ -520,7 +600,14 @@ def load_study(root: Path | str) -> Study:
         problems.append(Problem("study.toml", "file not found in the study folder"))
     settings, setting_problems = parse_settings(raw)
     problems += setting_problems
-    name = settings.study.name or root.name
+    name = settings.study.name or _folder_name(root)
+    why = study_name_problem(name)
+    if why:
+        given = (f"study.name {name!r}" if settings.study.name else
+                 f"study.name is empty and the study folder's name {name!r}")
+        problems.append(Problem("study.toml", f"{given} {why}: the study name is the name of its "
+                                              "output folders, so it must be one plain folder "
+                                              "name; set [study] name", key="study.name"))
 
     tables = {}
     for key in ("subjects", "trials"):

@@ -2,12 +2,18 @@
 
 Every table is written to a temporary file beside its target and renamed into place, so an
 interrupted run never leaves a half-written table; the same frame always gives the same bytes.
+
+The output folders nmes owns (``processed/<study>/``, ``reports/<study>/``) and the files nmes
+writes in them are defined here, once (:func:`is_nmes_file`, :func:`check_output_folder`);
+docs/output-layout.md describes the layout.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import re
 import tempfile
 from pathlib import Path
 
@@ -72,3 +78,129 @@ def read_table(directory: Path, name: str) -> pd.DataFrame | None:
 
 def write_json(path: Path, payload: dict) -> None:
     atomic_write_text(path, json.dumps(payload, indent=2, sort_keys=True, default=str) + "\n")
+
+
+# ---------------------------------------------------------------------------------------------
+# Output folders nmes owns (docs/output-layout.md)
+
+
+class UserError(Exception):
+    """A problem the user can fix (a refused output folder, an output root that is a file or not
+    writable): the command line prints ``nmes: <message>`` on one line and exits with
+    :attr:`exit_status`, never a traceback."""
+
+    exit_status = 2
+
+
+#: The marker nmes writes in each folder it owns; without it (or an older nmes's recognisable
+#: outputs) nmes will not replace or write into a folder.
+MARKER = ".nmes-output.json"
+OUTPUT_KINDS = {"processed": "--processed", "reports": "--reports"}
+#: Files other than tables that nmes writes, per kind of folder.
+_OTHER_FILES = {"processed": frozenset({"settings.json", "stats.json"}),
+                "reports": frozenset({"index.html"})}
+#: A temporary file of :func:`atomic_write_bytes` left by an interrupted write:
+#: ``.<file>.<8 random characters of tempfile's alphabet>.tmp``.
+_TEMP_FILE = re.compile(r"\.(?P<file>.+)\.[a-z0-9_]{8}\.tmp")
+
+
+def _table_names() -> frozenset[str]:
+    """Every table a stage declares, and ``qa``. Every earlier version of nmes wrote a subset of
+    these names (checked against the project's history when the marker was introduced)."""
+    from .stages import STAGES  # late: the stages import the runner, which imports this module
+
+    return frozenset({"qa", *(name for stage in STAGES for name in stage.provides)})
+
+
+def is_nmes_file(kind: str, name: str) -> bool:
+    """Whether ``name`` is a file nmes writes in an output folder of ``kind`` ("processed" or
+    "reports"): the marker, a table's ``.parquet``/``.csv``, ``settings.json``, ``stats.json``
+    (processed), ``index.html`` (reports), or an interrupted atomic write of one of these."""
+    temp = _TEMP_FILE.fullmatch(name)
+    if temp:
+        name = temp["file"]
+    if name == MARKER or name in _OTHER_FILES[kind]:
+        return True
+    stem, _, ext = name.rpartition(".")
+    return kind == "processed" and ext in ("parquet", "csv") and stem in _table_names()
+
+
+def marker_payload(kind: str) -> dict:
+    """What the marker of a ``kind`` folder says: the same bytes on every run of a version."""
+    from . import __version__
+
+    return {"kind": kind, "nmes_version": __version__, "written_by": "nmes",
+            "layout": "docs/output-layout.md"}
+
+
+def write_marker(folder: Path, kind: str) -> None:
+    """Mark ``folder`` as an nmes output folder of ``kind`` (unchanged bytes are not rewritten)."""
+    path = Path(folder) / MARKER
+    text = json.dumps(marker_payload(kind), indent=2, sort_keys=True) + "\n"
+    if not (path.is_file() and path.read_text(encoding="utf-8", errors="replace") == text):
+        atomic_write_text(path, text)
+
+
+def _refuse(folder: Path, kind: str, why: str) -> UserError:
+    return UserError(f"{folder} {why}; nmes writes only into folders it owns (choose another "
+                     f"{OUTPUT_KINDS[kind]} folder, or move that folder away; "
+                     "docs/output-layout.md)")
+
+
+def check_output_folder(folder: Path, kind: str) -> bool:
+    """Raise :class:`UserError` unless nmes may replace or write into ``folder``; return whether
+    it exists.
+
+    nmes may when ``folder`` does not exist, or is a real folder (not a link) whose every entry is
+    a file nmes writes (:func:`is_nmes_file`) and whose marker, if any, names ``kind``. A folder
+    without the marker but holding only such files is an earlier version's output: adopted.
+    """
+    folder = Path(folder)
+    if folder.is_symlink():
+        raise _refuse(folder, kind, "is a symbolic link, which nmes does not follow or replace")
+    if not folder.exists():
+        return False
+    if not folder.is_dir():
+        raise _refuse(folder, kind, "exists and is not a folder")
+    marker = folder / MARKER
+    if marker.is_file() and not marker.is_symlink():
+        try:
+            said = json.loads(marker.read_text(encoding="utf-8")).get("kind")
+        except (OSError, ValueError, AttributeError):
+            said = None
+        if said not in OUTPUT_KINDS:
+            raise _refuse(folder, kind, f"has a {MARKER} that is not nmes's")
+        if said != kind:
+            raise _refuse(folder, kind, f"is an nmes {said} folder, not a {kind} folder")
+    try:
+        entries = sorted(os.scandir(folder), key=lambda e: e.name)
+    except OSError as exc:
+        raise UserError(f"cannot read {folder}: {exc.strerror or exc}") from None
+    foreign = [e.name + ("/" if e.is_dir(follow_symlinks=False) else "") for e in entries
+               if not (is_nmes_file(kind, e.name) and e.is_file(follow_symlinks=False))]
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (f" and {len(foreign) - 3} more" if len(foreign) > 3
+                                          else "")
+        raise _refuse(folder, kind, f"holds {shown}, which nmes did not write")
+    return True
+
+
+def claim_output_folder(folder: Path, kind: str) -> None:
+    """Check ``folder`` (:func:`check_output_folder`), create it if absent, and mark it: the
+    folder a command writes into in place (reports, ``nmes stats``' rewritten tables)."""
+    with output_errors(folder):
+        check_output_folder(folder, kind)
+        Path(folder).mkdir(parents=True, exist_ok=True)
+        write_marker(folder, kind)
+
+
+@contextlib.contextmanager
+def output_errors(folder: Path):
+    """Turn an operating-system error while writing outputs (permission denied, a path through a
+    file, a full disk) into a one-line :class:`UserError` naming the file."""
+    try:
+        yield
+    except OSError as exc:
+        where = exc.filename if exc.filename is not None else folder
+        raise UserError(f"cannot write outputs in {folder}: {where}: "
+                        f"{exc.strerror or exc}") from None

@@ -21,7 +21,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from ..tables import atomic_write_text, read_table  # noqa: E402
+from ..tables import (atomic_write_text, check_output_folder, claim_output_folder,  # noqa: E402
+                      output_errors, read_table)
 
 
 class Tables:
@@ -154,12 +155,19 @@ img{max-width:100%} .note{color:#666;font-size:12px}
 
 
 def build_report(processed_dir: Path, reports_dir: Path, study_name: str) -> Path:
-    """Write ``reports_dir/index.html`` from the tables in ``processed_dir``."""
+    """Write ``reports_dir/index.html`` from the tables in ``processed_dir``.
+
+    ``reports_dir`` must be absent or a reports folder nmes owns (docs/output-layout.md); it is
+    created and marked as one. Raises :class:`~pipeline.tables.UserError` otherwise, or when it
+    cannot be written."""
+    check_output_folder(reports_dir, "reports")     # refuse before the work, not after
     tables = Tables(processed_dir)
     body = "".join(s for s in (section(tables) for section in sections()) if s)
     page = (f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
             f"<title>nmes report: {html.escape(study_name)}</title><style>{STYLE}</style></head>"
             f"<body><h1>nmes report: {html.escape(study_name)}</h1>{body}</body></html>\n")
     path = Path(reports_dir) / "index.html"
-    atomic_write_text(path, page)
+    claim_output_folder(reports_dir, "reports")
+    with output_errors(reports_dir):
+        atomic_write_text(path, page)
     return path

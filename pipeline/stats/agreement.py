@@ -81,6 +81,9 @@ def modelled_profiles(tables) -> tuple[pd.DataFrame | None, str]:
     for k in KEYS:
         if k not in long.columns:
             long[k] = np.nan if k in ("onset_deg", "offset_deg", "trial") else ""
+    # a variant the model stage did not compute for a trial (a subject whose fit failed has no
+    # "fitted" profile) is absent from every comparison, not a row of empty values
+    long = long[pd.to_numeric(long["model_torque_nm"], errors="coerce").notna()]
     a = pd.to_numeric(long["angle_deg"], errors="coerce")
     even = np.isclose(np.mod(a, 2.0), 0.0) & (a >= 0) & (a <= 358)
     long = long[even].copy()

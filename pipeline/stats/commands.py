@@ -45,6 +45,9 @@ def stats(study_dir: Path, processed_root: Path):
     processed = Path(processed_root) / study.name
     if not (processed / "inventory.parquet").is_file():
         raise click.UsageError(f"{processed} has no tables: run `nmes run {study_dir}` first")
+    from ..tables import check_output_folder
+
+    check_output_folder(processed, "processed")  # only a folder nmes owns: else UserError, exit 2
     out = run_on_processed(processed, from_study(study))
     anova = out["stats_anova"]
     peaks = out["stats_peak_angles"]

@@ -211,10 +211,13 @@ def peak_data(trials: pd.DataFrame, muscle: str, sweep: str, angle_source: str
 def peak_angles(tables, s: StatsSettings, qa: list):
     trials = tables.get("cycling_trials")
     rows, terms, points = [], [], []
-    if trials is None or trials.empty or "sweep" not in trials.columns:
-        _qa(qa, "stats/peaks", "peak_input", "warn",
-            "cycling_trials is missing (no cycling trials) or has no sweep column (written "
-            "before nmes inferred sweeps: run `nmes run` again): no peak firing angles")
+    if trials is None or trials.empty or "sweep" not in trials.columns or \
+            "mean_power_w" not in trials.columns:
+        why = ("cycling_trials is missing (no cycling trials)" if trials is None or trials.empty
+               else "cycling_trials has no sweep column (written before nmes inferred sweeps: "
+                    "run `nmes run` again)" if "sweep" not in trials.columns
+               else "no cycling trial has a mean power")
+        _qa(qa, "stats/peaks", "peak_input", "warn", f"{why}: no peak firing angles")
         return (pd.DataFrame(columns=PEAK_COLUMNS), pd.DataFrame(columns=TERM_COLUMNS),
                 pd.DataFrame(columns=POINT_COLUMNS))
     for i, muscle in enumerate(MUSCLES):
