@@ -72,7 +72,8 @@ def test_stage_recovers_the_simulating_constants(staged):
     assert fit["b_rel_per_s"] == pytest.approx(2.0, rel=3e-2)
     lit = par[(par["subject"] == "S01") & (par["variant"] == "literature")].set_index("parameter")["value"]
     assert lit["vastus_slack_m"] == 0.156 and lit["a_rel"] == 0.35        # seed 000 Table 1 / App. A
-    summ = out["model_fit_summary"].set_index("curve")
+    summ = out["model_fit_summary"]
+    summ = summ[summ["subject"] == "S01"].set_index("curve")          # "all": the test over subjects
     assert summ.loc["torque_angle", "rms_fitted_percent"] < 0.1
     assert summ.loc["torque_velocity", "rms_fitted_percent"] < 0.2
     assert summ.loc["torque_angle", "rms_literature_percent"] > 1.0       # literature ≠ truth

@@ -12,7 +12,7 @@ from scipy import stats as sps
 
 from pipeline.stats import agreement as agr
 from pipeline.stats.anova import contrasts, rm_anova
-from pipeline.stats.inference import apa_p, f_report, t_report
+from pipeline.inference import apa_p, f_report, t_report
 from pipeline.stats.settings import StatsSettings
 from pipeline.stats.stage import compute
 

@@ -168,7 +168,7 @@ def cycling(onset, offset, muscle, thigh_m, shank_m, crank_m, hip_x_m, hip_y_m, 
 @_json_option
 def fit(study_dir: Path, processed_root: Path, as_json: bool):
     """Per-subject fits (slack lengths, strength, Hill a and b) to STUDY_DIR's Biodex curves."""
-    from .compare import biodex_inputs, compare_biodex
+    from .compare import SUMMARY_BRIEF, biodex_inputs, compare_biodex, summary_notes
 
     _, _, t = _study_tables(study_dir, processed_root, ("biodex_torque_angle", "biodex_isokinetic"))
     iso, kin = biodex_inputs(t["biodex_torque_angle"], t["biodex_isokinetic"])
@@ -183,8 +183,10 @@ def fit(study_dir: Path, processed_root: Path, as_json: bool):
     _echo_table(wide[["subject", "strength_n", "vastus_slack_m", "rectus_slack_m", "a_rel", "b_rel_per_s"]],
                 False, "Fitted constants (docs/model.md; stderr in --json):")
     click.echo("")
-    _echo_table(res["summary"].drop(columns=["fit_message"]), False,
-                "RMS error, % of max (literature vs fitted; paired t-test on squared errors):")
+    _echo_table(res["summary"][SUMMARY_BRIEF], False,
+                "RMS error, % of max (literature vs fitted); tests (subject all) pair subjects:")
+    for line in summary_notes(res["summary"]):
+        click.echo(line)
 
 
 @model.command()
@@ -195,9 +197,11 @@ def compare(study_dir: Path, processed_root: Path, as_json: bool):
     """Measured vs modelled curves (literature and fitted): the model stage of `nmes run` again,
     on the processed tables; rewrites its model_* tables and qa rows in processed/<study>/."""
     from ..runner import rewrite_stage_tables
+    from ..tables import check_output_folder
     from .stage import INPUTS, compute
 
     study, folder, t = _study_tables(study_dir, processed_root, INPUTS)
+    check_output_folder(folder, "processed")  # only a folder nmes owns: else UserError, exit 2
     out = compute(t, study)
     rewrite_stage_tables(folder, "model", out)
     summary = out["model_fit_summary"]
@@ -208,7 +212,11 @@ def compare(study_dir: Path, processed_root: Path, as_json: bool):
         click.echo(json.dumps({"directory": str(folder), "fit_summary": _records(summary),
                                "cycling_by_muscle": _records(by)}, indent=2))
         return
-    _echo_table(summary.drop(columns=["fit_message"]), False, "Biodex curves, RMS % of max:")
+    from .compare import SUMMARY_BRIEF, summary_notes
+
+    _echo_table(summary[SUMMARY_BRIEF], False, "Biodex curves, RMS % of max:")
+    for line in summary_notes(summary):
+        click.echo(line)
     click.echo("")
     _echo_table(by, False, f"Crank torque, mean over {agree['trial_id'].nunique() if len(agree) else 0} trials:")
     processed = "" if Path(processed_root) == Path("processed") else f" --processed {processed_root}"
@@ -244,4 +252,7 @@ def interaction(study_dir: Path, processed_root: Path, n_starts: int, as_json: b
     _echo_table(iso_corr.pivot(index="parameter", columns="other", values="r").reset_index(), False,
                 "Correlation of the five fitted parameters (step sarcomere_arm):", "{:.2f}")
     click.echo("")
-    _echo_table(res["tests"], False, "Paired t-tests on squared errors:")
+    _echo_table(res["tests"].drop(columns=["test_reason"]), False,
+                "Paired t-tests over subjects (per-subject mean squared errors):")
+    for _, r in res["tests"][res["tests"]["test_status"] != "ok"].iterrows():
+        click.echo(f"{r['comparison']}: not estimable: {r['test_reason']}")

@@ -17,19 +17,31 @@ Variants. ``literature``: every constant as published (seed 000 App. A, Table 1 
 Kellis & Baltzopoulos arm, Pierrynowski–Morrison Hill constants, 400 N total strength).
 ``fitted``: per subject, slack lengths to the normalised torque–angle curve (000 §5.1), then
 strength to the absolute curve, then Hill a and b to the normalised torque–velocity curve
-(000 §5.3), each starting from the previous step. Subject ``all``: the same fits to every
-subject's normalised points together, as 000 §5 did.
+(000 §5.3), each starting from the previous step. Subject ``pooled`` (``pooled=True``, the
+``nmes model fit`` command): the same fits to every subject's normalised points together, as
+000 §5 did.
+
+Failed fits (:func:`.fitting.assess_fit`: optimiser status, a parameter at a bound, a singular
+Jacobian or infinite standard error, RMS above the limit — after the retry) are marked
+``failed`` with the reason in ``model_parameters`` and ``model_fit_summary``, and a subject with
+any failed fit has no ``fitted`` model downstream: no fitted crank-torque variant, no fitted
+model curve, no fitted torque–velocity prediction (the torque–angle prediction, which does not
+use Hill's constants, stays when the torque–angle fits passed). A failed torque–angle fit also
+skips that subject's Hill fit (it would start from a model that is not a result).
 
 Normalised curves (as :mod:`.fitting` does): measured torque–angle ÷ the subject's maximum, the
 model put on that scale by the least-squares factor; torque–velocity ÷ the torque at
 velocity 0 (measured) or ÷ the model's isometric torque at 60° (model). RMS errors are % of the
-normalised maximum (000 Fig. 3, 5); the paired t-test compares the squared errors of the two
-variants at the same points (000 §3).
+normalised maximum (000 Fig. 3, 5). Per-subject rows are descriptive: the points of one
+subject's curve are not independent units, so no test is made on them. The literature-vs-fitted
+test (rows of subject ``all``) pairs, over subjects, each subject's mean squared normalised
+error under the two variants (:func:`.fitting.paired_test`; ``unit = "subject"``).
 
 Crank torque: each active cycling trial is simulated with the subject's geometry (trial
 override of the hip position), its stimulated muscle group and firing angles, once with
-literature and (quadriceps) once with the subject's fitted quadriceps; agreement with the
-measured profile is Pearson's r and the RMS difference over the 2° bins.
+literature and (quadriceps, subjects whose fits all passed) once with the subject's fitted
+quadriceps; agreement with the measured profile is Pearson's r and the RMS difference over the
+2° bins.
 """
 
 from __future__ import annotations
@@ -41,20 +53,24 @@ import pandas as pd
 
 from . import cycling as C
 from .curves import delp_force_length, sarcomere_force_length
-from .fitting import (FitResult, compare_variants, fit_hill_constants, fit_slack_lengths,
-                      fit_strength, normalise_isometric)
+from .fitting import (FitResult, fit_hill_constants, fit_slack_lengths, fit_strength,
+                      normalise_isometric, paired_test)
 from .params import CyclingParams, QuadricepsParams
 from .quadriceps import isokinetic_torque, isometric_torque_nm, knee_moment_arm_m
 
-__all__ = ["biodex_inputs", "fit_subject", "compare_biodex", "compare_cycling", "model_curves",
-           "interaction_tables", "compare_all", "PREDICTION_COLUMNS", "AGREEMENT_COLUMNS"]
+__all__ = ["biodex_inputs", "fit_subject", "fit_verdicts", "summary_notes", "compare_biodex", "compare_cycling",
+           "model_curves", "interaction_tables", "compare_all", "PREDICTION_COLUMNS",
+           "AGREEMENT_COLUMNS", "SUMMARY_COLUMNS", "PARAMETER_COLUMNS"]
 
 PREDICTION_COLUMNS = ["subject", "curve", "angle_deg", "velocity_dps", "measured_torque_nm",
                       "measured_normalised", "literature_torque_nm", "literature_normalised",
                       "fitted_torque_nm", "fitted_normalised"]
 SUMMARY_COLUMNS = ["subject", "curve", "n_points", "rms_literature_percent", "rms_fitted_percent",
-                   "t", "p", "fit_success", "fit_message"]
-PARAMETER_COLUMNS = ["subject", "variant", "parameter", "value", "stderr"]
+                   "fit_status", "fit_reason", "fit_method", "unit", "n_units",
+                   "mean_sq_literature", "mean_sq_fitted", "t", "df", "p", "test_status",
+                   "test_reason", "report"]
+PARAMETER_COLUMNS = ["subject", "variant", "parameter", "value", "stderr", "fit", "fit_status",
+                     "fit_reason"]
 AGREEMENT_COLUMNS = ["trial_id", "subject", "session", "trial", "muscle", "onset_deg",
                      "offset_deg", "variant", "n_bins", "pearson_r", "rms_nm", "rms_percent",
                      "measured_mean_nm", "model_mean_nm", "measured_peak_deg", "model_peak_deg"]
@@ -62,10 +78,20 @@ CYCLING_PROFILE_COLUMNS = ["trial_id", "subject", "session", "trial", "muscle", 
                            "offset_deg", "angle_deg", "measured_torque_nm", "literature_torque_nm",
                            "fitted_torque_nm"]
 CURVE_COLUMNS = ["curve", "subject", "variant", "x", "y"]
+#: the curve each per-subject fit belongs to, for messages
+CURVE_LABEL = {"torque_angle": "torque–angle (slack lengths, strength)",
+               "torque_velocity": "torque–velocity (Hill a, b)"}
+#: the columns of model_fit_summary the command line prints (the reasons follow as lines)
+SUMMARY_BRIEF = ["subject", "curve", "n_points", "rms_literature_percent", "rms_fitted_percent",
+                 "fit_status", "unit", "n_units", "t", "df", "p", "test_status"]
+#: subject label of the pooled fit and of the tests over subjects
+POOLED, OVER_SUBJECTS = "pooled", "all"
 
 #: slack-length start grid per fit (000 §5.1 surface: see fitting.fit_slack_lengths); 9×9
 #: was measured to miss the global minimum on noise-free data that 15×15 finds exactly
 SLACK_GRID = 15
+#: fewest distinct angles / moving velocities a subject's curve needs to be fitted
+MIN_ANGLES, MIN_VELOCITIES = 3, 2
 #: revolutions simulated per cycling trial; the first is discarded as the transient (003 §4.2.2).
 #: Keeping one revolution or two changes r and RMS on the bundled study by < 1e-5 (measured).
 CYCLING_REVOLUTIONS = 2
@@ -99,34 +125,95 @@ def biodex_inputs(torque_angle: pd.DataFrame | None, isokinetic: pd.DataFrame | 
 
 def fit_subject(iso: pd.DataFrame, kin: pd.DataFrame, base: QuadricepsParams | None = None
                 ) -> tuple[QuadricepsParams, dict[str, FitResult | None], pd.DataFrame | None]:
-    """Slack lengths → strength → Hill constants for one subject (or the pooled ``all``).
+    """Slack lengths → strength → Hill constants for one subject (or the pooled fit).
 
     Returns the fitted parameters, the two fits (``"isometric"``, ``"isokinetic"``; ``None``
-    where the data are missing) and the strength table of :func:`fitting.fit_strength`.
+    where the data are too few, or — isokinetic — where the torque–angle fits failed) and the
+    strength table of :func:`fitting.fit_strength` (its ``fit_status``). :func:`fit_verdicts`
+    turns these into one status per curve.
     """
     p = base or QuadricepsParams()
     fits: dict[str, FitResult | None] = {"isometric": None, "isokinetic": None}
     strength = None
-    if iso["knee_angle_deg"].nunique() >= 3:
+    if iso["knee_angle_deg"].nunique() >= MIN_ANGLES:
         # the normalised shape depends a little on strength (tendon stretch ∝ force), so
         # strength and slack lengths alternate: strength, slack (grid + local), strength, slack
         # (local, from there), strength
         for grid in (SLACK_GRID, 0):
-            strength = fit_strength(iso, p)
+            # intermediate strengths are judged only on being positive: their RMS is that of a
+            # shape not yet fitted (the final strength, below, is judged in full)
+            strength = fit_strength(iso, p, rms_limit=np.inf)
+            if not (strength["fit_status"] == "ok").all():
+                break
             p = p.with_strength(float(strength["max_isometric_force_n"].mean()))
             fits["isometric"] = fit_slack_lengths(iso, p, grid=grid, n_starts=3 if grid else 1)
             p = fits["isometric"].params
-        strength = fit_strength(iso, p)
-        p = p.with_strength(float(strength["max_isometric_force_n"].mean()))
+        if (strength["fit_status"] == "ok").all():
+            strength = fit_strength(iso, p)
+            if (strength["fit_status"] == "ok").all():
+                p = p.with_strength(float(strength["max_isometric_force_n"].mean()))
+    iso_ok = len(iso) == 0 or (fits["isometric"] is not None and fits["isometric"].ok
+                               and strength is not None and (strength["fit_status"] == "ok").all())
     moving = kin[kin["velocity_dps"] > 0]
-    if moving["velocity_dps"].nunique() >= 2:
+    if iso_ok and moving["velocity_dps"].nunique() >= MIN_VELOCITIES:
         fits["isokinetic"] = fit_hill_constants(kin, p)
         p = replace(p, hill=fits["isokinetic"].params.hill)
     return p, fits, strength
 
 
-def _iso_rows(subject, d: pd.DataFrame, lit: QuadricepsParams, fit: QuadricepsParams):
-    """Torque–angle predictions at the measured angles; returns rows and the squared errors."""
+def fit_verdicts(iso: pd.DataFrame, kin: pd.DataFrame, fits: dict, strength: pd.DataFrame | None
+                 ) -> dict[str, tuple[str, str, str]]:
+    """``curve → (status, reason, method)`` for the curves the subject has data for.
+
+    ``torque_angle`` fails when the slack-length fit or the strength fit failed, or when there are
+    fewer than :data:`MIN_ANGLES` angles; ``torque_velocity`` when the Hill fit failed, when
+    there are fewer than :data:`MIN_VELOCITIES` moving velocities, or when the torque–angle fits
+    failed (the Hill fit is then not run).
+    """
+    out = {}
+    if len(iso):
+        f = fits.get("isometric")
+        reasons = []
+        if f is None and strength is None:
+            reasons.append(f"{iso['knee_angle_deg'].nunique()} angles: too few to fit (need ≥ {MIN_ANGLES})")
+        else:
+            if strength is not None:
+                reasons += [f"strength{'' if len(strength) == 1 else ' of ' + str(r['subject'])}: "
+                            f"{r['fit_reason']}" for _, r in strength.iterrows() if r["fit_status"] != "ok"]
+            if f is None:
+                reasons.append("slack lengths: not fitted (the strength fit failed)")
+            elif not f.ok:
+                reasons.append(f"slack lengths: {f.reason}")
+        out["torque_angle"] = ("failed" if reasons else "ok", "; ".join(reasons),
+                               f.method if f is not None else "")
+    moving = kin[kin["velocity_dps"] > 0] if len(kin) else kin
+    if len(moving):
+        f = fits.get("isokinetic")
+        if "torque_angle" in out and out["torque_angle"][0] != "ok":
+            out["torque_velocity"] = ("failed", "not fitted: the torque–angle fit failed", "")
+        elif f is None:
+            out["torque_velocity"] = ("failed", f"{moving['velocity_dps'].nunique()} velocities: too few "
+                                      f"to fit a and b (need ≥ {MIN_VELOCITIES})", "")
+        else:
+            out["torque_velocity"] = (f.status, f.reason, f.method)
+    return out
+
+
+def summary_notes(summary: pd.DataFrame) -> list[str]:
+    """One line per failed fit and per test that is not estimable (for the command line)."""
+    lines = []
+    for _, r in summary.iterrows():
+        if r["subject"] != OVER_SUBJECTS and r["fit_status"] != "ok":
+            lines.append(f"{r['subject']}: {CURVE_LABEL.get(r['curve'], r['curve'])} fit failed: "
+                         f"{r['fit_reason']}")
+        elif r["subject"] == OVER_SUBJECTS and r["test_status"] != "ok":
+            lines.append(f"{r['curve']} literature vs fitted over subjects: not estimable: {r['test_reason']}")
+    return lines
+
+
+def _iso_rows(subject, d: pd.DataFrame, lit: QuadricepsParams, fit: QuadricepsParams | None):
+    """Torque–angle predictions at the measured angles (``fit`` None: fitted columns empty);
+    returns rows, the squared errors per variant and the measured normalised torque."""
     dn = normalise_isometric(d)
     ang = dn["knee_angle_deg"].to_numpy(float)
     meas = dn["torque_norm"].to_numpy(float)
@@ -134,6 +221,10 @@ def _iso_rows(subject, d: pd.DataFrame, lit: QuadricepsParams, fit: QuadricepsPa
            "measured_torque_nm": dn["torque_nm"].to_numpy(float), "measured_normalised": meas}
     sq = {}
     for name, p in (("literature", lit), ("fitted", fit)):
+        if p is None:
+            out[f"{name}_torque_nm"] = out[f"{name}_normalised"] = np.full(ang.size, np.nan)
+            sq[name] = np.full(ang.size, np.nan)
+            continue
         torque = isometric_torque_nm(p, ang)
         scaled = torque * (torque @ meas / (torque @ torque))       # least-squares factor
         out[f"{name}_torque_nm"] = torque
@@ -142,7 +233,7 @@ def _iso_rows(subject, d: pd.DataFrame, lit: QuadricepsParams, fit: QuadricepsPa
     return pd.DataFrame(out), sq, meas
 
 
-def _kin_rows(subject, d: pd.DataFrame, lit: QuadricepsParams, fit: QuadricepsParams):
+def _kin_rows(subject, d: pd.DataFrame, lit: QuadricepsParams, fit: QuadricepsParams | None):
     ref = d.loc[d["velocity_dps"] == 0, "torque_nm"].mean()
     dm = d[d["velocity_dps"] > 0]
     vel = dm["velocity_dps"].to_numpy(float)
@@ -152,6 +243,10 @@ def _kin_rows(subject, d: pd.DataFrame, lit: QuadricepsParams, fit: QuadricepsPa
     sq = {}
     uv, inv = np.unique(vel, return_inverse=True)
     for name, p in (("literature", lit), ("fitted", fit)):
+        if p is None:
+            out[f"{name}_torque_nm"] = out[f"{name}_normalised"] = np.full(vel.size, np.nan)
+            sq[name] = np.full(vel.size, np.nan)
+            continue
         torque = isokinetic_torque(p, uv)[inv]
         out[f"{name}_torque_nm"] = torque
         out[f"{name}_normalised"] = torque / isometric_torque_nm(p, 60.0)
@@ -159,83 +254,166 @@ def _kin_rows(subject, d: pd.DataFrame, lit: QuadricepsParams, fit: QuadricepsPa
     return pd.DataFrame(out), sq, meas
 
 
-def _summary_row(subject, curve, sq, meas, fit: FitResult | None) -> dict:
-    n = len(meas)
-    scale = np.max(np.abs(meas)) if n else np.nan
-    rms = {k: float(np.sqrt(np.mean(v)) / scale * 100.0) if n else np.nan for k, v in sq.items()}
-    test = compare_variants(sq["literature"], sq["fitted"]) if n >= 2 and np.any(sq["literature"] != sq["fitted"]) \
-        else {"t": np.nan, "p": np.nan}
-    return {"subject": subject, "curve": curve, "n_points": n,
-            "rms_literature_percent": rms["literature"], "rms_fitted_percent": rms["fitted"],
-            "t": test["t"], "p": test["p"], "fit_success": bool(fit.success) if fit else False,
-            "fit_message": fit.message if fit else "no data to fit"}
+def _rms(sq, meas) -> float:
+    sq, meas = np.asarray(sq, float), np.asarray(meas, float)
+    if not sq.size or not np.all(np.isfinite(sq)):
+        return np.nan
+    return float(np.sqrt(np.mean(sq)) / np.max(np.abs(meas)) * 100.0)
 
 
-def _parameter_rows(subject, variant, p: QuadricepsParams, fits: dict | None) -> list[dict]:
+def _summary_row(subject, curve, sq, meas, verdict) -> dict:
+    """A descriptive row (RMS errors, the fit's verdict; no test: see the module docstring)."""
+    status, reason, method = verdict
+    return {"subject": subject, "curve": curve, "n_points": len(meas),
+            "rms_literature_percent": _rms(sq["literature"], meas),
+            "rms_fitted_percent": _rms(sq["fitted"], meas) if status == "ok" else np.nan,
+            "fit_status": status, "fit_reason": reason, "fit_method": method,
+            "unit": "", "n_units": np.nan, "mean_sq_literature": float(np.mean(sq["literature"])),
+            "mean_sq_fitted": float(np.mean(sq["fitted"])) if status == "ok" else np.nan,
+            "t": np.nan, "df": np.nan, "p": np.nan, "test_status": "descriptive",
+            "test_reason": "the points of one curve are not independent units: no test"}
+
+
+def _over_subjects_row(curve, per_subject: list) -> dict:
+    """The literature-vs-fitted test over subjects: ``per_subject`` holds ``(subject, verdict,
+    sq, meas)``; subjects whose fit failed are left out and named."""
+    used = [(s, sq, m) for s, v, sq, m in per_subject if v[0] == "ok"]
+    excluded = [s for s, v, _, _ in per_subject if v[0] != "ok"]
+    lit = [float(np.mean(sq["literature"])) for _, sq, _ in used]
+    fit = [float(np.mean(sq["fitted"])) for _, sq, _ in used]
+    test = paired_test(lit, fit, "subject")
+    reason = test["test_reason"]
+    if excluded:
+        note = f"left out (fit failed): {', '.join(map(str, excluded))}"
+        reason = f"{reason}; {note}" if reason else note
+    sq_l = np.concatenate([sq["literature"] for _, sq, _ in used]) if used else np.array([])
+    sq_f = np.concatenate([sq["fitted"] for _, sq, _ in used]) if used else np.array([])
+    meas = np.concatenate([m for _, _, m in used]) if used else np.array([])
+    return {"subject": OVER_SUBJECTS, "curve": curve, "n_points": int(meas.size),
+            "rms_literature_percent": _rms(sq_l, meas), "rms_fitted_percent": _rms(sq_f, meas),
+            "fit_status": "", "fit_reason": "", "fit_method": "", "unit": test["unit"],
+            "n_units": test["n_units"], "mean_sq_literature": test["mean_a"],
+            "mean_sq_fitted": test["mean_b"], "t": test["t"], "df": test["df"], "p": test["p"],
+            "test_status": test["test_status"], "test_reason": reason, "report": test["report"]}
+
+
+#: parameter → (the fit it comes from, the curve whose verdict it carries)
+_PARAM_SOURCE = {"strength_n": ("strength", "torque_angle"),
+                 "vastus_slack_m": ("slack_lengths", "torque_angle"),
+                 "rectus_slack_m": ("slack_lengths", "torque_angle"),
+                 "a_rel": ("hill", "torque_velocity"), "b_rel_per_s": ("hill", "torque_velocity"),
+                 "c0_m": ("", ""), "c1_m_per_rad": ("", ""), "c2_m_per_rad2": ("", "")}
+
+
+def _parameter_rows(subject, variant, p: QuadricepsParams, fits: dict | None = None,
+                    strength: pd.DataFrame | None = None, verdicts: dict | None = None,
+                    pooled: bool = False) -> list[dict]:
+    """One row per parameter. Fitted variant: ``fit`` (the fit that gave it, empty for constants
+    kept at their literature value), ``fit_status`` (``ok``, ``failed``, or ``not fitted``) and
+    ``fit_reason``; a fit that was not run although its curve has data leaves the value empty."""
     se = {}
     for f in (fits or {}).values():
         if f is not None:
             se.update(f.stderr)
+    if strength is not None and len(strength) == 1:
+        se["strength_n"] = float(strength["stderr_n"].iloc[0])
     values = {"strength_n": p.strength_n, "vastus_slack_m": p.vastus.tendon_slack_length_m,
               "rectus_slack_m": p.rectus.tendon_slack_length_m, "a_rel": p.hill.a_rel,
               "b_rel_per_s": p.hill.b_rel_per_s, "c0_m": p.moment_arm.c0_m,
               "c1_m_per_rad": p.moment_arm.c1_m_per_rad, "c2_m_per_rad2": p.moment_arm.c2_m_per_rad2}
-    return [{"subject": subject, "variant": variant, "parameter": k, "value": float(v),
-             "stderr": float(se.get(k, np.nan))} for k, v in values.items()]
+    rows = []
+    for k, v in values.items():
+        row = {"subject": subject, "variant": variant, "parameter": k, "value": float(v),
+               "stderr": float(se.get(k, np.nan)), "fit": "", "fit_status": "", "fit_reason": ""}
+        if variant == "fitted" and pooled and k == "strength_n":
+            row.update(fit_status="not fitted",
+                       fit_reason="literature value (a strength pooled over subjects is no subject's)")
+        elif variant == "fitted":
+            source, curve = _PARAM_SOURCE[k]
+            ran = {"strength": strength is not None,
+                   "slack_lengths": (fits or {}).get("isometric") is not None,
+                   "hill": (fits or {}).get("isokinetic") is not None}.get(source, False)
+            if curve in (verdicts or {}):
+                status, reason, _ = verdicts[curve]
+                row.update(fit=source, fit_status=status, fit_reason=reason)
+                if not ran:
+                    row["value"] = np.nan
+            else:
+                row.update(fit_status="not fitted",
+                           fit_reason="literature value (no data for this fit)" if source else
+                           "literature value (the moment arm is refitted only in the interaction experiment)")
+        rows.append(row)
+    return rows
 
 
 def compare_biodex(iso: pd.DataFrame, kin: pd.DataFrame, base: QuadricepsParams | None = None,
                    pooled: bool = True) -> dict:
-    """Per subject (and pooled ``all``): fits, predictions at the measured points, RMS, t-tests.
+    """Per subject (and, with ``pooled``, the pooled fit): fits with their verdicts, predictions
+    at the measured points, RMS errors, and the literature-vs-fitted tests over subjects.
 
-    Returns ``{"predictions", "parameters", "summary"}`` tables and ``"fitted"``: subject →
-    fitted :class:`QuadricepsParams`.
+    Returns ``{"predictions", "parameters", "summary"}`` tables, ``"fitted"``: subject → fitted
+    :class:`QuadricepsParams` for the subjects (and pooled fit) whose fits all passed — the only
+    fitted models used downstream — and ``"verdicts"``: subject → curve → (status, reason,
+    method).
     """
     lit = base or QuadricepsParams()
-    preds, params, summary, fitted = [], [], [], {}
+    preds, params, summary, fitted, verdicts = [], [], [], {}, {}
+    per_curve: dict[str, list] = {"torque_angle": [], "torque_velocity": []}
     subjects = sorted(set(iso["subject"]) | set(kin["subject"]))
     groups = [(s, iso[iso["subject"] == s], kin[kin["subject"] == s]) for s in subjects]
     if pooled and len(subjects) > 1:
-        groups.append(("all", iso, kin))
+        groups.append((POOLED, iso, kin))
     for subject, d_iso, d_kin in groups:
-        p, fits, _ = fit_subject(d_iso, d_kin, lit)
-        if subject == "all":
+        p, fits, strength = fit_subject(d_iso, d_kin, lit)
+        if subject == POOLED:
             # pooled strength is not one subject's: keep the fitted shape, literature strength
             p = p.with_strength(lit.strength_n)
-        fitted[subject] = p
-        params += _parameter_rows(subject, "literature", lit, None)
-        params += _parameter_rows(subject, "fitted", p, fits)
+        verdict = fit_verdicts(d_iso, d_kin, fits, strength)
+        verdicts[subject] = verdict
+        usable = bool(verdict) and all(v[0] == "ok" for v in verdict.values())
+        if usable:
+            fitted[subject] = p
+        params += _parameter_rows(subject, "literature", lit)
+        params += _parameter_rows(subject, "fitted", p, fits, strength if subject != POOLED else None,
+                                  verdict, pooled=subject == POOLED)
+        ta_ok = verdict.get("torque_angle", ("failed",))[0] == "ok"
         if len(d_iso):
-            for s, g in d_iso.groupby("subject"):
-                rows, sq, meas = _iso_rows(s, g, lit, fitted.get(s, p) if subject != "all" else p)
-                if subject == "all":
-                    rows["subject"] = "all"
-                preds.append(rows)
-            if subject != "all":
-                summary.append(_summary_row(subject, "torque_angle", sq, meas, fits["isometric"]))
-            else:
-                allrows = pd.concat([r for r in preds if r["subject"].iloc[0] == "all"
-                                     and r["curve"].iloc[0] == "torque_angle"])
-                summary.append(_summary_row("all", "torque_angle", {
-                    k: (allrows[f"{k}_normalised"] - allrows["measured_normalised"]).to_numpy() ** 2
-                    for k in ("literature", "fitted")}, allrows["measured_normalised"].to_numpy(),
-                    fits["isometric"]))
-        if len(d_kin) and (d_kin["velocity_dps"] > 0).any():
             parts = []
-            for s, g in d_kin.groupby("subject"):
-                rows, _, _ = _kin_rows(s, g, lit, p)
+            for s, g in d_iso.groupby("subject"):
+                rows, _, _ = _iso_rows(s, g, lit, p if ta_ok else None)
                 rows["subject"] = subject
                 parts.append(rows)
-            allk = pd.concat(parts, ignore_index=True)
-            preds.append(allk)
-            summary.append(_summary_row(subject, "torque_velocity", {
-                k: (allk[f"{k}_normalised"] - allk["measured_normalised"]).to_numpy() ** 2
-                for k in ("literature", "fitted")}, allk["measured_normalised"].to_numpy(),
-                fits["isokinetic"]))
+            rows = pd.concat(parts, ignore_index=True)
+            preds.append(rows)
+            sq = {k: (rows[f"{k}_normalised"] - rows["measured_normalised"]).to_numpy() ** 2
+                  for k in ("literature", "fitted")}
+            meas = rows["measured_normalised"].to_numpy()
+            summary.append(_summary_row(subject, "torque_angle", sq, meas, verdict["torque_angle"]))
+            if subject != POOLED:
+                per_curve["torque_angle"].append((subject, verdict["torque_angle"], sq, meas))
+        if "torque_velocity" in verdict:
+            parts = []
+            for s, g in d_kin.groupby("subject"):
+                if (g["velocity_dps"] > 0).any():
+                    rows, _, _ = _kin_rows(s, g, lit, p if usable else None)
+                    rows["subject"] = subject
+                    parts.append(rows)
+            rows = pd.concat(parts, ignore_index=True)
+            preds.append(rows)
+            sq = {k: (rows[f"{k}_normalised"] - rows["measured_normalised"]).to_numpy() ** 2
+                  for k in ("literature", "fitted")}
+            meas = rows["measured_normalised"].to_numpy()
+            summary.append(_summary_row(subject, "torque_velocity", sq, meas, verdict["torque_velocity"]))
+            if subject != POOLED:
+                per_curve["torque_velocity"].append((subject, verdict["torque_velocity"], sq, meas))
+    for curve, rows in per_curve.items():
+        if rows:
+            summary.append(_over_subjects_row(curve, rows))
     pred = (pd.concat(preds, ignore_index=True)[PREDICTION_COLUMNS] if preds
             else pd.DataFrame(columns=PREDICTION_COLUMNS))
     return {"predictions": pred, "parameters": pd.DataFrame(params, columns=PARAMETER_COLUMNS),
-            "summary": pd.DataFrame(summary, columns=SUMMARY_COLUMNS), "fitted": fitted}
+            "summary": pd.DataFrame(summary, columns=SUMMARY_COLUMNS), "fitted": fitted,
+            "verdicts": verdicts}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -354,7 +532,8 @@ def model_curves(fitted: dict, base: QuadricepsParams | None = None, steps: pd.D
     normalised fibre length, y normalised force; Fig. 6), ``torque_angle`` (x knee flexion °, y
     torque ÷ the curve's maximum; Fig. 3), ``torque_velocity`` (x °/s, y torque at 60° ÷
     isometric; Fig. 5) per ``subject`` and ``variant`` (literature, fitted, or an interaction
-    step, subject ``all``).
+    step, subject ``all``). ``fitted`` holds only models whose fits passed; an interaction step
+    whose ``fit_status`` is not ``ok`` has no curve.
     """
     lit = base or QuadricepsParams()
     knee = np.arange(0.0, 101.0, 2.0)
@@ -365,6 +544,8 @@ def model_curves(fitted: dict, base: QuadricepsParams | None = None, steps: pd.D
     sets = [("", "literature", lit)] + [(s, "fitted", p) for s, p in fitted.items()]
     if steps is not None and len(steps):
         for _, row in steps.iterrows():
+            if row.get("fit_status", "ok") != "ok":
+                continue
             sets.append(("all", row["step"], _step_params(row, lit)))
     for subject, variant, p in sets:
         parts.append(_curve("moment_arm", subject, variant, knee, knee_moment_arm_m(knee, p.moment_arm)))
@@ -388,20 +569,26 @@ def _step_params(row, lit: QuadricepsParams) -> QuadricepsParams:
 def interaction_tables(iso: pd.DataFrame, kin: pd.DataFrame, base: QuadricepsParams | None = None,
                        n_starts: int = 4, seed: int = 0) -> dict[str, pd.DataFrame]:
     """000 §5.4 on the pooled measured curves (:func:`interaction.parameter_interaction`) as
-    flat tables: ``steps``, ``moves``, ``correlation`` (long: ``matrix, parameter, other, r``)
-    and ``tests``. Empty tables when either curve is missing."""
+    flat tables: ``steps`` (with each step's ``fit_status``/``fit_reason``), ``moves``,
+    ``correlation`` (long: ``matrix, parameter, other, r``; only from fits that passed) and
+    ``tests`` (over subjects). Empty tables when either curve is missing."""
     from .interaction import parameter_interaction
 
     if iso.empty or kin.empty or iso["knee_angle_deg"].nunique() < 3 or (kin["velocity_dps"] > 0).sum() < 2:
         return {k: pd.DataFrame() for k in ("steps", "moves", "correlation", "tests")}
     res = parameter_interaction(iso, kin, base, n_starts=n_starts, seed=seed)
     corr = []
-    for name, key in (("isometric", "correlation_iso"), ("hill", "correlation_hill")):
+    ok = res["steps"].set_index("step")["fit_status"] == "ok"
+    for name, key, step in (("isometric", "correlation_iso", "sarcomere_arm"),
+                            ("hill", "correlation_hill", "sarcomere_arm_hill")):
+        if not ok[step]:
+            continue
         m = res[key]
         for a in m.index:
             for b in m.columns:
                 corr.append({"matrix": name, "parameter": a, "other": b, "r": float(m.loc[a, b])})
-    return {"steps": res["steps"], "moves": res["moves"], "correlation": pd.DataFrame(corr),
+    return {"steps": res["steps"], "moves": res["moves"],
+            "correlation": pd.DataFrame(corr, columns=["matrix", "parameter", "other", "r"]),
             "tests": res["tests"]}
 
 
@@ -409,11 +596,12 @@ def compare_all(tables: dict, subjects: pd.DataFrame, base: QuadricepsParams | N
                 interaction: bool = True, n_starts: int = 4) -> dict[str, pd.DataFrame]:
     """Everything the ``model`` stage writes, from the earlier stages' tables (see the stage)."""
     iso, kin = biodex_inputs(tables.get("biodex_torque_angle"), tables.get("biodex_isokinetic"))
-    # the pooled (``all``) fits are the interaction experiment's first two steps when it runs
+    # the pooled fits are the interaction experiment's first two steps when it runs
     bio = compare_biodex(iso, kin, base, pooled=not interaction)
     inter = interaction_tables(iso, kin, base, n_starts) if interaction else \
         {k: pd.DataFrame() for k in ("steps", "moves", "correlation", "tests")}
-    quad_fitted = {s: p for s, p in bio["fitted"].items() if s != "all"}
+    # only subjects whose every fit passed (compare_biodex leaves the others out of "fitted")
+    quad_fitted = {s: p for s, p in bio["fitted"].items() if s not in (POOLED, OVER_SUBJECTS)}
     cyc = compare_cycling(tables.get("cycling_profiles"), subjects, quad_fitted)
     return {
         "model_predictions": bio["predictions"],
@@ -427,4 +615,5 @@ def compare_all(tables: dict, subjects: pd.DataFrame, base: QuadricepsParams | N
         "model_interaction_correlation": inter["correlation"],
         "model_interaction_tests": inter["tests"],
         "_skipped": cyc["skipped"],
+        "_verdicts": bio["verdicts"],
     }

@@ -10,17 +10,20 @@ torque–velocity (Fig. 8) curves; measured vs modelled crank torque per firing 
 
 from __future__ import annotations
 
+import html
+
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
 from ..report import Tables, figure_html, table_html
+from .compare import CURVE_LABEL
 
 LIT, FIT = "#1f77b4", "#d62728"
 
 
 def _subjects(frame: pd.DataFrame) -> list[str]:
-    return [s for s in dict.fromkeys(frame["subject"]) if s not in ("all", "")]
+    return [s for s in dict.fromkeys(frame["subject"]) if s not in ("all", "pooled", "")]
 
 
 def _torque_angle_fig(pred: pd.DataFrame, curves: pd.DataFrame):
@@ -157,6 +160,47 @@ def _cycling_fig(prof: pd.DataFrame, agree: pd.DataFrame, per_muscle: int = 4):
     return fig
 
 
+def _failures_html(summary: pd.DataFrame) -> str:
+    """A paragraph naming every failed per-subject fit with its reason ("" when none)."""
+    if "fit_status" not in summary:
+        return ""
+    bad = summary[(summary["subject"] != "all") & (summary["fit_status"] != "ok")]
+    if not len(bad):
+        return ""
+    items = "".join(f"<li><b>{html.escape(str(r['subject']))}</b>, "
+                    f"{html.escape(CURVE_LABEL.get(r['curve'], str(r['curve'])))}: "
+                    f"{html.escape(str(r['fit_reason']))}</li>" for _, r in bad.iterrows())
+    return ("<h3>Failed fits</h3><p class='failed'>These fits did not give a result; the subject's "
+            "fitted model is not used (no fitted crank-torque variant, model curve or statistics):</p>"
+            f"<ul>{items}</ul>")
+
+
+def _constants_html(params: pd.DataFrame) -> str:
+    """The fitted constants per subject; a value from a failed fit is shown as "failed" and the
+    reason listed below the table."""
+    fitted = params[params["variant"] == "fitted"]
+    keep = [c for c in ("strength_n", "vastus_slack_m", "rectus_slack_m", "a_rel", "b_rel_per_s")
+            if c in set(fitted["parameter"])]
+    rows, notes = [], {}
+    for subject, g in fitted.groupby("subject", sort=False):
+        g = g.set_index("parameter")
+        row = {"subject": subject}
+        for k in keep:
+            status = g.loc[k, "fit_status"] if "fit_status" in g else "ok"
+            v = g.loc[k, "value"]
+            if status == "failed":
+                row[k] = "failed"
+                notes[(subject, g.loc[k, "fit"])] = g.loc[k, "fit_reason"]
+            else:
+                row[k] = "" if pd.isna(v) else f"{v:.4g}"
+        rows.append(row)
+    text = table_html(pd.DataFrame(rows, columns=["subject", *keep]))
+    if notes:
+        text += "<ul>" + "".join(f"<li>{html.escape(str(s))} {html.escape(str(f).replace('_', ' '))} fit failed: "
+                                 f"{html.escape(str(r))}</li>" for (s, f), r in notes.items()) + "</ul>"
+    return text
+
+
 def model_section(tables: Tables) -> str | None:
     """HTML of the model section, or ``None`` when the model stage wrote nothing to show."""
     pred = tables.get("model_predictions")
@@ -184,15 +228,30 @@ def model_section(tables: Tables) -> str | None:
         if (pred["curve"] == "torque_velocity").any():
             parts.append(figure_html(_torque_velocity_fig(pred), "measured vs modelled torque-velocity"))
     if summary is not None and len(summary):
+        parts.append(_failures_html(summary))
+        per = summary[summary["subject"] != "all"]
+        over = summary[summary["subject"] == "all"]
         parts.append("<h3>Fit errors</h3><p>RMS error as % of the normalised maximum (000 reports "
-                     "13.8 % and 13.5 % for the torque–angle fits); t and p: paired t-test on the "
-                     "squared errors, literature vs fitted (000 §3).</p>"
-                     + table_html(summary.drop(columns=["fit_message"], errors="ignore")))
+                     "13.8 % and 13.5 % for the torque–angle fits). A fit fails — and its subject's "
+                     "fitted model is used nowhere downstream — when the optimiser did not converge, a "
+                     "parameter sits at a bound, the Jacobian is singular or a standard error is not "
+                     "finite, or the RMS error is above the limit (docs/model.md); failed fits are "
+                     "retried first, from start values computed from the data, then by differential "
+                     "evolution. Per-subject rows are descriptive: the points of one curve are "
+                     "not independent, so no test is made on them.</p>"
+                     + table_html(per[[c for c in ("subject", "curve", "n_points", "rms_literature_percent",
+                                                   "rms_fitted_percent", "fit_status", "fit_method",
+                                                   "fit_reason") if c in per]]))
+        if len(over):
+            parts.append("<p>Literature vs fitted over subjects: each subject's mean squared "
+                         "normalised error under each variant, paired t-test over subjects (unit = "
+                         "subject; subjects whose fit failed left out; not estimable with fewer than "
+                         "2 residual degrees of freedom).</p>"
+                         + table_html(over[[c for c in ("curve", "unit", "n_units", "mean_sq_literature",
+                                                        "mean_sq_fitted", "t", "df", "p", "test_status",
+                                                        "test_reason") if c in over]]))
     if params is not None and len(params):
-        fitted = params[params["variant"] == "fitted"]
-        wide = fitted.pivot(index="subject", columns="parameter", values="value").reset_index()
-        keep = [c for c in ("subject", "strength_n", "vastus_slack_m", "rectus_slack_m", "a_rel", "b_rel_per_s") if c in wide]
-        parts.append("<h3>Fitted constants</h3>" + table_html(wide[keep]))
+        parts.append("<h3>Fitted constants</h3>" + _constants_html(params))
     parts.append(figure_html(_curves_fig(curves), "moment arms and force-length curves"))
     if steps is not None and len(steps):
         parts.append("<h3>Parameter interaction (seed 000 §5.4)</h3><p>Each step refits one part "
@@ -201,6 +260,11 @@ def model_section(tables: Tables) -> str | None:
                      "lengths, refit Hill's a and b. The moves table shows how each refit moved the "
                      "other parameters; the correlation matrix how interchangeable they are.</p>")
         parts.append(figure_html(_interaction_fig(pred, curves, steps), "parameter interaction"))
+        failed = steps[steps["fit_status"] != "ok"] if "fit_status" in steps else steps.iloc[:0]
+        if len(failed):
+            parts.append("<p class='failed'>Failed steps (no curve, moves or tests from them): "
+                         + "; ".join(f"<b>{html.escape(str(r['step']))}</b>: {html.escape(str(r['fit_reason']))}"
+                                     for _, r in failed.iterrows()) + "</p>")
         parts.append(table_html(steps))
         if moves is not None and len(moves):
             parts.append("<p>Change from the previous step:</p>" + table_html(moves))
@@ -209,12 +273,23 @@ def model_section(tables: Tables) -> str | None:
             parts.append("<p>Correlation of the five fitted parameters (step sarcomere_arm):</p>"
                          + table_html(m.reset_index(), "{:.2f}"))
         if tests is not None and len(tests):
-            parts.append(table_html(tests))
+            parts.append("<p>Tests between consecutive steps: per-subject mean squared errors, "
+                         "paired over subjects (000 §5.2–5.3 paired the points; points are not "
+                         "independent units).</p>" + table_html(tests))
     if prof is not None and len(prof) and agree is not None and len(agree):
         parts.append("<h3>Crank torque</h3><p>Each active cycling trial simulated with the subject's "
                      "geometry, stimulated muscle group and firing angles (seed 003 §4.2); Pearson "
                      "r and RMS difference over the 2° bins.</p>")
         parts.append(figure_html(_cycling_fig(prof, agree), "measured vs modelled crank torque"))
+        if summary is not None and len(summary) and "fit_status" in summary:
+            gone = sorted({str(r["subject"]) for _, r in summary.iterrows()
+                           if r["subject"] != "all" and r["fit_status"] != "ok"})
+            quad = set(agree.loc[agree["muscle"] == "quadriceps", "subject"].astype(str))
+            gone = [g for g in gone if g in quad]
+            if gone:
+                parts.append("<p class='failed'>No fitted variant for " + ", ".join(map(html.escape, gone))
+                             + ": a fit of the subject failed (see Failed fits); only the literature "
+                             "model is compared.</p>")
         by = agree.groupby(["muscle", "variant"]).agg(
             n_trials=("trial_id", "nunique"), pearson_r_mean=("pearson_r", "mean"),
             pearson_r_min=("pearson_r", "min"), rms_nm_mean=("rms_nm", "mean")).reset_index()

@@ -13,6 +13,10 @@ Tables written (flat into ``processed/<study>/``; docs/model.md lists every colu
 ``model_cycling_agreement`` (Pearson r and RMS per trial, for the statistics stage),
 ``model_curves`` (what the report plots), ``model_interaction``, ``model_interaction_moves``,
 ``model_interaction_correlation``, ``model_interaction_tests``; and ``qa`` rows.
+
+A fit that fails (:func:`.fitting.assess_fit`, after its retry) is marked in the tables that carry
+its parameters, keeps its subject out of every fitted-variant comparison downstream, and is named
+here in ``qa`` (subject, fit, reason). Tests are over subjects (``unit``, ``n_units``).
 """
 
 from __future__ import annotations
@@ -21,11 +25,13 @@ import numpy as np
 import pandas as pd
 
 from ..runner import Context, Stage, qa_rows
-from .compare import compare_all
+from .compare import CURVE_LABEL, OVER_SUBJECTS, compare_all
+from .fitting import RMS_LIMIT_PERCENT
 
-#: QA limits: a fitted normalised curve worse than this RMS (% of max) is flagged — seed 000's
-#: fits reached 13.5–13.8 % (isometric) and 9.4 % (isokinetic) on real data
-RMS_WARN_PERCENT = 20.0
+#: a fit fails above these RMS errors (% of max): fitting.RMS_LIMIT_PERCENT (seed 000's fits
+#: reached 13.5–13.8 % isometric and 9.4 % isokinetic on real data)
+RMS_LIMIT = {"torque_angle": RMS_LIMIT_PERCENT["isometric"],
+             "torque_velocity": RMS_LIMIT_PERCENT["isokinetic"]}
 #: a modelled crank-torque profile correlating less than this with the measured one is flagged
 R_WARN = 0.5
 
@@ -47,8 +53,10 @@ def _with_trial_geometry(profiles: pd.DataFrame | None, trials: pd.DataFrame) ->
 
 
 def qa_for(out: dict, inputs: dict) -> list[dict]:
-    """QA rows: missing inputs (warn), fits that failed (fail) or fit poorly (warn), skipped or
-    poorly agreeing cycling trials (warn)."""
+    """QA rows: missing inputs (warn); every per-subject fit (fail, with the subject and the
+    reason, when :func:`.fitting.assess_fit` failed it after its retry; pass with the RMS error
+    and its limit otherwise); failed interaction steps (fail, subject ``all``); skipped or poorly
+    agreeing cycling trials (warn)."""
     rows = []
     base = {"stage": "model"}
     for name in ("biodex_torque_angle", "biodex_isokinetic", "cycling_profiles"):
@@ -56,15 +64,25 @@ def qa_for(out: dict, inputs: dict) -> list[dict]:
         if t is None or len(t) == 0:
             rows.append(base | {"check": f"input_{name}", "status": "warn",
                                 "message": f"no {name} table: that comparison is empty"})
-    for _, r in out["model_fit_summary"].iterrows():
+    summary = out["model_fit_summary"]
+    for _, r in summary[summary["subject"] != OVER_SUBJECTS].iterrows():
         where = base | {"subject": r["subject"], "check": f"fit_{r['curve']}"}
-        if not r["fit_success"]:
-            rows.append(where | {"status": "fail", "message": str(r["fit_message"])})
+        label = CURVE_LABEL.get(r["curve"], r["curve"])
+        if r["fit_status"] != "ok":
+            rows.append(where | {"status": "fail", "message":
+                                 f"{r['subject']}: {label} fit failed: {r['fit_reason']}; the subject's "
+                                 "fitted model is not used (no fitted variant downstream)"})
         else:
-            bad = r["rms_fitted_percent"] > RMS_WARN_PERCENT
-            rows.append(where | {"status": "warn" if bad else "pass",
-                                 "value": r["rms_fitted_percent"], "limit": RMS_WARN_PERCENT,
-                                 "message": "RMS error of the fitted model, % of max"})
+            rows.append(where | {"status": "pass", "value": r["rms_fitted_percent"],
+                                 "limit": RMS_LIMIT.get(r["curve"], np.nan),
+                                 "message": f"{r['subject']}: {label} fit, RMS error % of max "
+                                            "(fails above the limit)"})
+    steps = out["model_interaction"]
+    if len(steps) and "fit_status" in steps:
+        for _, r in steps[steps["fit_status"] != "ok"].iterrows():
+            rows.append(base | {"subject": OVER_SUBJECTS, "check": "fit_interaction", "status": "fail",
+                                "message": f"interaction step {r['step']} (pooled subjects) failed: "
+                                           f"{r['fit_reason']}; no curve, moves or tests from it"})
     agree = out["model_cycling_agreement"]
     if len(agree):
         best = agree.sort_values("variant").drop_duplicates("trial_id", keep="first")   # fitted < literature

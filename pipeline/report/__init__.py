@@ -96,7 +96,8 @@ def qa_section(tables: Tables) -> str | None:
     body = "<h2>Quality checks</h2>" + table_html(summary)
     if len(problems):
         body += f"<h3>{len(problems)} warnings and failures</h3>" + table_html(
-            problems[["trial_id", "session", "check", "status", "value", "limit", "message"]])
+            problems[["trial_id", "subject", "session", "stage", "check", "status", "value",
+                      "limit", "message"]])
     else:
         body += "<p>Every check passed.</p>"
     return body

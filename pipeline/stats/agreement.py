@@ -32,7 +32,7 @@ import pandas as pd
 import pingouin as pg
 from scipy import stats
 
-from .inference import MIN_RESIDUAL_DF, SUBJECT, spread_is_noise, t_report
+from ..inference import MIN_RESIDUAL_DF, SUBJECT, spread_is_noise, t_report
 
 PROFILE_TABLES = ("model_cycling_profiles", "models_cycling_profiles", "model_profiles")
 KEYS = ["trial_id", "subject", "session", "trial", "muscle", "onset_deg", "offset_deg"]

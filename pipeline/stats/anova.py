@@ -37,7 +37,7 @@ import numpy as np
 import pandas as pd
 import pingouin as pg
 
-from .inference import (MIN_RESIDUAL_DF, SUBJECT, f_report, noise_floor, spread_is_noise,
+from ..inference import (MIN_RESIDUAL_DF, SUBJECT, f_report, noise_floor, spread_is_noise,
                         t_report)
 
 ANOVA_COLUMNS = [

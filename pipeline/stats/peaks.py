@@ -51,7 +51,7 @@ import numpy as np
 import pandas as pd
 from scipy import optimize, stats
 
-from .inference import MIN_RESIDUAL_DF, SUBJECT
+from ..inference import MIN_RESIDUAL_DF, SUBJECT
 
 PEAK_COLUMNS = [
     "muscle", "sweep", "scope", "group", "form", "angle_source", "status", "message", "n_trials",

@@ -33,7 +33,7 @@ import numpy as np
 import pandas as pd
 import statsmodels.api as sm
 
-from .inference import MIN_RESIDUAL_DF, SUBJECT, f_report, spread_is_noise, t_report
+from ..inference import MIN_RESIDUAL_DF, SUBJECT, f_report, spread_is_noise, t_report
 
 PREDICTORS = ("knee_angle_deg", "knee_angle_sq", "max_torque_nm")
 FORMS = ("subject", "thesis")
