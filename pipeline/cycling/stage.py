@@ -34,6 +34,7 @@ from ..study import Settings, is_cycling
 from . import kinetics as kin
 from . import sync
 from .pedal import absolute_pedal_deg, prepare_pedal
+from .sweeps import assign_sweeps
 
 TRIAL_KEYS = ["trial_id", "subject", "session", "trial"]
 FORCE_CHANNELS = ("shear_r", "normal_r", "shear_l", "normal_l")
@@ -634,6 +635,21 @@ def _trace(tr: Trial) -> pd.DataFrame:
     return frame
 
 
+def _with_sweeps(table: pd.DataFrame, sweeps: pd.DataFrame) -> pd.DataFrame:
+    """``table`` with ``sweep`` and ``sweep_source`` (:func:`.sweeps.assign_sweeps`) after
+    ``offset_set_deg``, in place of trials.csv's own ``sweep`` if it was carried."""
+    if table.empty or "trial_id" not in table.columns:
+        return table
+    table = table.drop(columns=["sweep", "sweep_source"], errors="ignore")
+    by_id = sweeps.set_index("trial_id")
+    at = (table.columns.get_loc("offset_set_deg") + 1 if "offset_set_deg" in table
+          else len(table.columns))
+    table.insert(at, "sweep", table["trial_id"].map(by_id["sweep"]).fillna("").astype(object))
+    table.insert(at + 1, "sweep_source",
+                 table["trial_id"].map(by_id["sweep_source"]).fillna("").astype(object))
+    return table
+
+
 def run(ctx: Context) -> dict[str, pd.DataFrame]:
     study = ctx.study
     settings = study.settings
@@ -677,7 +693,14 @@ def run(ctx: Context) -> dict[str, pd.DataFrame]:
         for tr in res.trials:           # free the session's signals before the next
             tr.arrays, tr.c2 = {}, {}
     trial_table = carry_trial_columns(pd.DataFrame(rows), study.trials)
-    profile_table = (carry_trial_columns(pd.concat(profiles, ignore_index=True), study.trials)
+    # each trial's sweep of the searching strategy (003 §4.4.3), from trials.csv's rows (also
+    # those set aside), so that a failed trial leaves its neighbours' runs intact; computed
+    # after the carry so it replaces trials.csv's own `sweep` column, which it takes into account
+    sweeps, sweep_qa = assign_sweeps(study.trials[study.trials["session"].map(is_cycling)])
+    qa += sweep_qa
+    trial_table = _with_sweeps(trial_table, sweeps)
+    profile_table = (_with_sweeps(carry_trial_columns(pd.concat(profiles, ignore_index=True),
+                                                      study.trials), sweeps)
                      if profiles else pd.DataFrame(columns=[*TRIAL_KEYS, "angle_deg",
                                                             "net_torque_nm"]))
     empty_trace = pd.DataFrame(columns=["trial_id", "time_s", "crank_deg"])
