@@ -32,7 +32,7 @@ bench: $(STAMP_RUN)
 # Regenerate the bundled example study (see raw/example/README.md).
 example: $(STAMP_RUN)
 	rm -rf raw/example
-	$(BIN)/nmes simulate raw/example --subjects 4 --seed 2026 --scale small
+	$(BIN)/nmes simulate raw/example --subjects 5 --seed 2026 --scale small
 
 clean:
 	rm -rf processed reports .pytest_cache
