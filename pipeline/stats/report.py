@@ -11,18 +11,18 @@ import pandas as pd
 
 from ..report import Tables, figure_html, table_html
 
-ANOVA_SHOWN = ["analysis", "dv", "levels", "unit", "n_units", "n_excluded", "status", "report",
-               "reason", "mauchly_w", "mauchly_p", "mauchly_status"]
-CONTRAST_SHOWN = ["analysis", "dv", "kind", "contrast", "unit", "n_units", "mean_difference",
-                  "ci_low", "ci_high", "status", "report", "reason"]
-REGRESSION_SHOWN = ["dv", "form", "term", "coef", "se", "ci_low", "ci_high", "unit", "n_units",
-                    "status", "report", "reason"]
-PEAK_SHOWN = ["muscle", "sweep", "status", "n_trials", "n_subject_days", "unit", "n_units",
-              "df_inference", "peak_mod360_deg", "se_delta_deg", "ci_low_deg", "ci_high_deg",
-              "interval_status", "boot_ci_low_deg", "boot_ci_high_deg", "error_a_deg",
-              "error_b_deg", "corr_ab", "form", "message"]
-AGREEMENT_TEST_SHOWN = ["muscle", "variant_a", "variant_b", "unit", "n_units", "n_trials",
-                        "mean_sq_a", "mean_sq_b", "status", "report", "reason"]
+# the APA ``report`` string carries F, df, ε, p and the effect sizes; the tables under
+# processed/ have every number
+ANOVA_SHOWN = ["analysis", "dv", "n_units", "n_excluded", "status", "report", "reason"]
+CONTRAST_SHOWN = ["analysis", "dv", "contrast", "n_units", "mean_difference", "ci_low", "ci_high",
+                  "status", "report", "reason"]
+REGRESSION_SHOWN = ["dv", "form", "term", "coef", "ci_low", "ci_high", "status", "report",
+                    "reason"]
+PEAK_SHOWN = ["muscle", "sweep", "status", "n_trials", "n_units", "peak_mod360_deg",
+              "ci_low_deg", "ci_high_deg", "interval_status", "boot_ci_low_deg",
+              "boot_ci_high_deg", "message"]
+AGREEMENT_TEST_SHOWN = ["muscle", "variant_a", "variant_b", "n_units", "n_trials", "mean_sq_a",
+                        "mean_sq_b", "status", "report", "reason"]
 
 
 def _cols(frame: pd.DataFrame, cols) -> pd.DataFrame:
