@@ -377,20 +377,25 @@ def compare_biodex(iso: pd.DataFrame, kin: pd.DataFrame, base: QuadricepsParams 
         params += _parameter_rows(subject, "fitted", p, fits, strength if subject != POOLED else None,
                                   verdict, pooled=subject == POOLED)
         ta_ok = verdict.get("torque_angle", ("failed",))[0] == "ok"
+
+        def add_curve(curve, parts):
+            """One curve's predictions, its summary row and its squared errors per subject."""
+            rows = pd.concat(parts, ignore_index=True)
+            preds.append(rows)
+            sq = {k: (rows[f"{k}_normalised"] - rows["measured_normalised"]).to_numpy() ** 2
+                  for k in ("literature", "fitted")}
+            meas = rows["measured_normalised"].to_numpy()
+            summary.append(_summary_row(subject, curve, sq, meas, verdict[curve]))
+            if subject != POOLED:
+                per_curve[curve].append((subject, verdict[curve], sq, meas))
+
         if len(d_iso):
             parts = []
             for s, g in d_iso.groupby("subject"):
                 rows, _, _ = _iso_rows(s, g, lit, p if ta_ok else None)
                 rows["subject"] = subject
                 parts.append(rows)
-            rows = pd.concat(parts, ignore_index=True)
-            preds.append(rows)
-            sq = {k: (rows[f"{k}_normalised"] - rows["measured_normalised"]).to_numpy() ** 2
-                  for k in ("literature", "fitted")}
-            meas = rows["measured_normalised"].to_numpy()
-            summary.append(_summary_row(subject, "torque_angle", sq, meas, verdict["torque_angle"]))
-            if subject != POOLED:
-                per_curve["torque_angle"].append((subject, verdict["torque_angle"], sq, meas))
+            add_curve("torque_angle", parts)
         if "torque_velocity" in verdict:
             parts = []
             for s, g in d_kin.groupby("subject"):
@@ -398,14 +403,7 @@ def compare_biodex(iso: pd.DataFrame, kin: pd.DataFrame, base: QuadricepsParams 
                     rows, _, _ = _kin_rows(s, g, lit, p if usable else None)
                     rows["subject"] = subject
                     parts.append(rows)
-            rows = pd.concat(parts, ignore_index=True)
-            preds.append(rows)
-            sq = {k: (rows[f"{k}_normalised"] - rows["measured_normalised"]).to_numpy() ** 2
-                  for k in ("literature", "fitted")}
-            meas = rows["measured_normalised"].to_numpy()
-            summary.append(_summary_row(subject, "torque_velocity", sq, meas, verdict["torque_velocity"]))
-            if subject != POOLED:
-                per_curve["torque_velocity"].append((subject, verdict["torque_velocity"], sq, meas))
+            add_curve("torque_velocity", parts)
     for curve, rows in per_curve.items():
         if rows:
             summary.append(_over_subjects_row(curve, rows))
