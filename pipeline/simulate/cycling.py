@@ -66,7 +66,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy import signal
+from scipy import integrate, signal
 
 from .common import (
     CalibrationTable, SimOutput, SubjectSpec, Transducer, ads_name, calibration_name,
@@ -1188,8 +1188,8 @@ def simulate_trial(spec: TrialSpec, rng: np.random.Generator) -> TrialResult:
         pd_ = _physics(spec, crank_row, td, on_t, off_t, sides="r", hill=hill)
         w = np.deg2rad(pd_["omega_dps"])
         net = pd_["r"]["active"]["crank_torque_nm"]
-        mean_power = float(np.trapezoid(net * w, td) / (rev_end - rev_start))
-        passive_power = float(np.trapezoid(pd_["r"]["passive"]["crank_torque_nm"] * w, td) / (rev_end - rev_start))
+        mean_power = float(integrate.trapezoid(net * w, td) / (rev_end - rev_start))
+        passive_power = float(integrate.trapezoid(pd_["r"]["passive"]["crank_torque_nm"] * w, td) / (rev_end - rev_start))
         if spec.muscle is not None:
             nb = int(round(360.0 / PROFILE_BIN_DEG))
             b = np.floor(np.mod(pd_["theta"] + PROFILE_BIN_DEG / 2, 360.0) / PROFILE_BIN_DEG).astype(int) % nb
