@@ -200,3 +200,17 @@ def test_processed_study_tables_test_only_independent_units(simulated_processed)
     names = sorted(p.stem for p in simulated_processed.glob("*.parquet"))
     tables = {n: read_table(simulated_processed, n) for n in names}
     assert_tests_on_independent_units(tables)
+
+
+def test_a_subject_without_a_fitted_profile_is_absent_from_every_statistic():
+    """The model stage leaves a subject whose fit failed without a fitted profile (NaN): the
+    statistics neither list it under that variant nor count it in a test."""
+    prof = _profiles(5, 2, np.random.default_rng(8))
+    failed = prof["subject"] == "S3"
+    prof.loc[failed, "a_torque_nm"] = np.nan
+    out = compute({"model_cycling_profiles": prof}, StatsSettings(bootstrap_resamples=0))
+    agree = out["stats_agreement"]
+    assert not ((agree["subject"] == "S3") & (agree["variant"] == "a")).any()
+    assert ((agree["subject"] == "S3") & (agree["variant"] == "b")).any()
+    row = out["stats_agreement_tests"].query("muscle == 'all'").iloc[0]
+    assert row["n_units"] == 4 and row["df"] == 3
