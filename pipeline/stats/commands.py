@@ -55,7 +55,8 @@ def stats(study_dir: Path, processed_root: Path):
     if len(pooled):
         shown = pooled[["muscle", "sweep", "status", "peak_deg", "ci_low_deg", "ci_high_deg",
                         "n_trials", "n_subjects"]]
-        click.echo("Peak firing angles, all subjects (Eq. 4.4.4.4; 95 % CI by the delta method; "
+        click.echo("Peak firing angles, all subjects (Eq. 4.4.4.4; 95 % CI by the delta method, "
+                   "cluster-robust by subject with subjects − 1 df; "
                    "unwrapped, so −10 is 350; stats_peak_angles has mod 360 too):")
         click.echo(shown.to_string(index=False, float_format=lambda v: f"{v:.1f}"))
     click.echo(f"{study.name}: {int((anova['status'] == 'ok').sum()) if len(anova) else 0} "
