@@ -125,9 +125,11 @@ def rm_anova(data: pd.DataFrame, dv: str, within: str, subject: str, levels: lis
     if k < 2:
         return _not_estimable(row, f"only {k} level(s) of {within}"), d, excluded
     if n < 2 or df_error < MIN_RESIDUAL_DF:
+        who = (f"{n} subject(s) with a value at every level" if n else
+               "no subject has a value at every level")
         return _not_estimable(
-            row, f"{n} subject(s) with a value at every level × {k} levels leave {max(df_error, 0)} "
-                 f"residual degree(s) of freedom; at least {MIN_RESIDUAL_DF} are needed"
+            row, f"{who}: {n} × {k} levels leave {max(df_error, 0)} residual degree(s) of "
+                 f"freedom; at least {MIN_RESIDUAL_DF} are needed"
                  + (f" ({len(excluded)} subject(s) excluded for missing levels)" if excluded
                     else "")), d, excluded
     wide = d.pivot(index=subject, columns=within, values=dv).to_numpy(float)
