@@ -212,6 +212,11 @@ class StatsSettings:
     n_representative_angles: int = _setting(
         6, minimum=2, doc="representative stimulation angles per muscle (003 §4.4.4)")
 
+    @property
+    def regression_form(self) -> str:
+        """The form of the stepwise regressions that stats.json and the report headline."""
+        return "subject" if self.regression_unit == "subject" else "thesis"
+
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
 

@@ -156,7 +156,7 @@ def regressions(tables, s: StatsSettings, qa: list):
             "biodex_contractions is missing: the stepwise regressions are not computed")
         return pd.DataFrame(columns=STEP_COLUMNS), pd.DataFrame(columns=MODEL_COLUMNS)
     data = regression_data(con)
-    headline = "subject" if s.regression_unit == "subject" else "thesis"
+    headline = s.regression_form
     steps, models = [], []
     for dv in REGRESSION_VARIABLES:
         if dv not in data.columns:
@@ -368,7 +368,7 @@ def stats_json(tables, settings: StatsSettings | None = None) -> dict:
         out["anova"].append(rec)
     reg = tables.get("stats_regression")
     steps = tables.get("stats_regression_steps")
-    headline = "subject" if (settings or StatsSettings()).regression_unit == "subject" else "thesis"
+    headline = (settings or StatsSettings()).regression_form
     if reg is not None and len(reg) and "form" in reg.columns:
         reg = reg[reg["form"] == headline]
         steps = steps[steps["form"] == headline] if steps is not None and len(steps) else steps
