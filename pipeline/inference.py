@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-__all__ = ["MIN_RESIDUAL_DF", "SUBJECT", "noise_floor", "spread_is_noise", "apa_p", "apa_number",
+__all__ = ["MIN_RESIDUAL_DF", "SUBJECT", "MODEL_RTOL", "noise_floor", "spread_is_noise", "apa_p", "apa_number",
            "f_report", "t_report"]
 
 #: fewest residual degrees of freedom (before any sphericity or small-sample correction) a test
@@ -32,6 +32,9 @@ __all__ = ["MIN_RESIDUAL_DF", "SUBJECT", "noise_floor", "spread_is_noise", "apa_
 MIN_RESIDUAL_DF = 2
 #: the independent unit of every between-condition test
 SUBJECT = "subject"
+#: relative resolution of modelled quantities (muscle-model integrations at rtol ≈ 1e-8 with
+#: fitted parameters): differences below this fraction of their scale are numerical
+MODEL_RTOL = 1e-6
 _SQRT_EPS = math.sqrt(np.finfo(float).eps)
 
 

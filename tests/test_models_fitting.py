@@ -62,8 +62,10 @@ def test_rms_percent_and_paired_t_hand_values():
     a, b = np.array([1.0, 2.0, 3.0, 4.0]), np.array([1.5, 2.5, 3.0, 5.0])
     d = a - b
     t_hand = d.mean() / (d.std(ddof=1) / 2.0)
-    res = F.compare_variants(a, b)
+    res = F.compare_variants(a, b, units=np.arange(4))      # one value per subject
     assert res["t"] == pytest.approx(t_hand) and res["n"] == 4
+    with pytest.raises(ValueError, match="unit"):
+        F.compare_variants(a, b)                 # arrays of points without their subjects
 
 
 def test_interaction_tables_have_every_step():

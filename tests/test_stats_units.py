@@ -214,3 +214,25 @@ def test_a_subject_without_a_fitted_profile_is_absent_from_every_statistic():
     assert ((agree["subject"] == "S3") & (agree["variant"] == "b")).any()
     row = out["stats_agreement_tests"].query("muscle == 'all'").iloc[0]
     assert row["n_units"] == 4 and row["df"] == 3
+
+
+def test_two_subjects_three_levels_is_not_estimable_not_a_crash():
+    # (2 − 1)(3 − 1) = 2 residual df before correction, but the correction leaves 1 (and
+    # pingouin's Mauchly test divides by zero there)
+    data = pd.DataFrame([(f"S{s}", v, 10.0 + s + 0.3 * v + 0.1 * s * v) for s in range(2)
+                         for v in (0, 1, 2)], columns=["subject", "v", "y"])
+    row, _, _ = rm_anova(data, "y", "v", "subject", [0, 1, 2], analysis="t")
+    assert row["status"] == "not estimable" and "1 residual degree" in row["reason"]
+    assert math.isnan(row["p"])
+
+
+def test_a_regression_that_fits_exactly_is_not_estimable():
+    from pipeline.stats.regression import forward_stepwise
+
+    rows = [{"subject": f"S{s}", "knee_angle_deg": a, "knee_angle_sq": a * a,
+             "max_torque_nm": 10.0 + s + 0.01 * a, "y": 3 + 0.5 * a}
+            for s in range(4) for a in (15.0, 30, 45, 60, 75, 90)]
+    for form in ("subject", "thesis"):
+        steps, model = forward_stepwise(pd.DataFrame(rows), "y", form=form)
+        assert (model["status"] == "not estimable").all() and model["p"].isna().all()
+        assert "exactly" in model["reason"].iloc[0]

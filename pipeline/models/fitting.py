@@ -45,7 +45,7 @@ import numpy as np
 import pandas as pd
 from scipy import optimize, stats
 
-from ..inference import MIN_RESIDUAL_DF, spread_is_noise, t_report
+from ..inference import MIN_RESIDUAL_DF, MODEL_RTOL, spread_is_noise, t_report
 from .params import MomentArmQuadratic, QuadricepsParams
 from .quadriceps import isokinetic_torque, isometric_torque_nm, knee_moment_arm_m
 
@@ -74,7 +74,7 @@ RCOND_MIN = 1e-6
 #: variants' values): they come from integrations at rtol ≈ 1e-8 and fitted parameters, so
 #: differences below this are numerical, not a difference between the variants (the noise floor
 #: of :mod:`pipeline.inference` with this resolution)
-SPREAD_RTOL = 1e-6
+SPREAD_RTOL = MODEL_RTOL
 #: integration tolerances of the torque–velocity objective: LSODA's default (rtol 1e-6) makes the
 #: objective jump by ~5e-6 as its step sequence changes, which swamps the finite-difference
 #: gradient (measured: the example's S01 fit then stopped at the evaluation limit)
@@ -662,7 +662,8 @@ def compare_variants(a: FitResult | np.ndarray, b: FitResult | np.ndarray, units
     ``a``, ``b``: squared errors at the same data points (arrays), or fits whose ``table`` has
     them. ``units``: the unit (subject) of each point; the squared errors are averaged per unit
     and the per-unit means paired. Without ``units`` the points' ``subject`` column is used for
-    fits, and array values are taken to be one per unit already.
+    fits; arrays need ``units`` (one label per point: pass the subjects, or ``np.arange(n)``
+    only when each value already is one subject's).
 
     Seed 000 §3 paired "the squared differences between all measured and modelled isometric
     torque values", i.e. over the points of the curves; that test is not reported here because
@@ -678,10 +679,10 @@ def compare_variants(a: FitResult | np.ndarray, b: FitResult | np.ndarray, units
         raise ValueError("the two variants must be evaluated at the same data points")
     if units is None:
         fit = a if isinstance(a, FitResult) else b if isinstance(b, FitResult) else None
-        if fit is not None:
-            units = fit.table["subject"].to_numpy() if "subject" in fit.table else np.zeros(sa.size)
-        else:
-            units = np.arange(sa.size)
+        if fit is None:
+            raise ValueError("compare_variants needs the unit (subject) of each point for arrays: "
+                             "points of one curve are not independent units")
+        units = fit.table["subject"].to_numpy() if "subject" in fit.table else np.zeros(sa.size)
     units = np.asarray(units)
     if units.shape != sa.shape:
         raise ValueError("units must give one unit per data point")

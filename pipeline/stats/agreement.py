@@ -32,7 +32,7 @@ import pandas as pd
 import pingouin as pg
 from scipy import stats
 
-from ..inference import MIN_RESIDUAL_DF, SUBJECT, spread_is_noise, t_report
+from ..inference import MIN_RESIDUAL_DF, MODEL_RTOL, SUBJECT, spread_is_noise, t_report
 
 PROFILE_TABLES = ("model_cycling_profiles", "models_cycling_profiles", "model_profiles")
 KEYS = ["trial_id", "subject", "session", "trial", "muscle", "onset_deg", "offset_deg"]
@@ -119,7 +119,8 @@ def _paired_over_subjects(a: np.ndarray, b: np.ndarray) -> dict:
         return {"status": "not estimable",
                 "reason": f"{a.size} subject(s) leave {max(a.size - 1, 0)} degree(s) of freedom; "
                           f"at least {MIN_RESIDUAL_DF} are needed"}
-    if spread_is_noise(a - b, a, b):
+    scale = float(np.mean(np.abs(a) + np.abs(b)) / 2.0)
+    if spread_is_noise(a - b, a, b, resolution=MODEL_RTOL * scale):   # modelled values
         return {"status": "not estimable",
                 "reason": "the variants differ by the same amount for every subject: t has no "
                           "error term"}

@@ -132,6 +132,17 @@ def rm_anova(data: pd.DataFrame, dv: str, within: str, subject: str, levels: lis
                  f"freedom; at least {MIN_RESIDUAL_DF} are needed"
                  + (f" ({len(excluded)} subject(s) excluded for missing levels)" if excluded
                     else "")), d, excluded
+    if k > 2 and n < 3:
+        # Mauchly's test is not estimable, so the p is Greenhouse–Geisser corrected, and with 2
+        # subjects ε is its lower bound 1/(k − 1): 1 residual degree of freedom (pingouin's
+        # Mauchly test divides by zero here)
+        row.update(mauchly_status=f"not estimable: {n} subjects for {k} levels (Mauchly's test "
+                                  f"needs at least {k})", correction="Greenhouse–Geisser",
+                   eps_gg=1.0 / (k - 1))
+        return _not_estimable(
+            row, f"2 subjects × {k} levels: the Greenhouse–Geisser correction (Mauchly's test not "
+                 f"estimable) leaves 1 residual degree of freedom; at least {MIN_RESIDUAL_DF} "
+                 "are needed"), d, excluded
     wide = d.pivot(index=subject, columns=within, values=dv).to_numpy(float)
     resid = wide - wide.mean(axis=1, keepdims=True) - wide.mean(axis=0) + wide.mean()
     sd_error = math.sqrt(float((resid ** 2).sum()) / df_error)

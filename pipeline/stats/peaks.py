@@ -351,6 +351,10 @@ def peak_regression(frame: pd.DataFrame, *, muscle: str, sweep: str, scope: str 
     interval = "ok" if df_inf >= MIN_RESIDUAL_DF else (
         f"not estimable: {base['n_units']} {'subjects' if pooled else 'trials'} leave {df_inf} "
         f"degree(s) of freedom for the interval; at least {MIN_RESIDUAL_DF} are needed")
+    if not np.all(np.isfinite(fit["cov_ab"])):
+        # curve_fit's covariance is inf when JᵀJ is singular; the sandwich's pseudo-inverse would
+        # hide that
+        interval = "not estimable: the fit's Jacobian is singular (a and b not both determined)"
     pk = peak_and_errors(fit["a"], fit["b"], cov, df_inf, confidence)
     if interval != "ok":
         for k in ("se_a", "se_b", "cov_ab", "corr_ab", "error_a_deg", "error_b_deg",

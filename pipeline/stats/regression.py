@@ -32,6 +32,7 @@ import math
 import numpy as np
 import pandas as pd
 import statsmodels.api as sm
+from scipy import stats
 
 from ..inference import MIN_RESIDUAL_DF, SUBJECT, f_report, spread_is_noise, t_report
 
@@ -114,6 +115,9 @@ def forward_stepwise(data: pd.DataFrame, dv: str, predictors=PREDICTORS, entry_p
             steps.append(row)
             break
         fit = _fit(y, d[cand], groups)
+        if spread_is_noise(fit.resid, y):
+            return alone(f"{' + '.join(cand)} fit {dv} exactly (the residual SD is at rounding "
+                         "noise): no test has an error term")
         coef, se, pv = float(fit.params[p]), float(fit.bse[p]), float(fit.pvalues[p])
         row.update(coef=coef, se=se, t=float(fit.tvalues[p]), df=_df(fit), p=pv,
                    r2=float(fit.rsquared), r2_change=float(fit.rsquared - r2_prev),
@@ -138,7 +142,9 @@ def forward_stepwise(data: pd.DataFrame, dv: str, predictors=PREDICTORS, entry_p
     df_inf = _df(final)
     status = "ok" if entered else "no predictor entered: intercept-only model"
     F = float(np.squeeze(final.fvalue)) if entered else math.nan
-    p_F = float(np.squeeze(final.f_pvalue)) if entered else math.nan
+    # from F and the inference df explicitly: statsmodels' f_pvalue uses N − K unless fvalue,
+    # which sets the cluster-robust df, was read first
+    p_F = float(stats.f.sf(F, float(final.df_model), df_inf)) if entered else math.nan
     for j, term in enumerate(["const", *entered]):
         model.append({**base, "term": term, "coef": float(params[j]), "se": float(bse[j]),
                       "t": float(tvals[j]), "df": df_inf, "p": float(pvals[j]),
