@@ -95,12 +95,14 @@ def f_report(F: float, df1: float, df2: float, p: float, *, correction: str = ""
 
 def t_report(t: float, df: float, p: float, *, p_holm=None, d=None, n: int | None = None,
              unit: str = SUBJECT) -> str:
-    """``t(4) = 3.10, p = .036 (Holm: p = .072), Cohen's d = 1.39, n = 5 subjects``."""
+    """``t(4) = 3.10, p = .036 (Holm: p = .072), Cohen's d_av = 1.39, n = 5 subjects``: d_av is
+    the paired effect size pingouin gives (mean difference ÷ √((SD₁² + SD₂²)/2)), signed as
+    the mean difference."""
     text = f"t({apa_number(df)}) = {apa_number(t)}, {apa_p(p)}"
     if p_holm is not None and np.isfinite(p_holm):
         text += f" (Holm: {apa_p(p_holm)})"
     if d is not None and np.isfinite(d):
-        text += f", Cohen's d = {d:.2f}"
+        text += f", Cohen's d_av = {d:.2f}"
     if n is not None:
         text += f", n = {n} {unit}s"
     return text

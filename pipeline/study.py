@@ -529,9 +529,28 @@ def _read_table(path: Path, label: str, problems: list[Problem]) -> pd.DataFrame
     return frame.apply(lambda c: c.str.strip())
 
 
+#: the values a numeric column of trials.csv / subjects.csv can physically take: (lowest,
+#: highest, whether the lowest itself is excluded, what the column is)
+COLUMN_RANGES = {
+    "angle_deg": (0.0, 180.0, False, "a knee angle in degrees of flexion"),
+    "velocity_dps": (0.0, 1000.0, False, "a set speed in °/s"),
+    "onset_deg": (0.0, 360.0, False, "a crank angle in degrees"),
+    "offset_deg": (0.0, 360.0, False, "a crank angle in degrees"),
+    "reference_current_ma": (0.0, 1000.0, True, "a stimulation current in mA"),
+    "body_mass_kg": (0.0, 500.0, True, "a body mass in kg"),
+    "thigh_length_m": (0.0, 2.0, True, "a segment length in m"),
+    "shank_length_m": (0.0, 2.0, True, "a segment length in m"),
+    "thigh_length_anatomical_m": (0.0, 2.0, True, "a segment length in m"),
+    "crank_length_m": (0.0, 1.0, True, "a crank length in m"),
+    "hip_x_m": (-3.0, 3.0, False, "a hip position in m"),
+    "hip_y_m": (-3.0, 3.0, False, "a hip position in m"),
+}
+
+
 def _numeric(frame: pd.DataFrame, column: str, label: str, problems: list[Problem],
              ids: pd.Series | None, kind: str = "float") -> pd.Series:
-    """A column as numbers (NaN where empty); non-numbers are problems with their line."""
+    """A column as numbers (NaN where empty); non-numbers, infinities and values outside the
+    column's physical range (:data:`COLUMN_RANGES`) are problems with their line."""
     text = frame[column]
     values = pd.to_numeric(text.where(text != "", None), errors="coerce")
     bad = values.isna() & (text != "")
@@ -543,6 +562,18 @@ def _numeric(frame: pd.DataFrame, column: str, label: str, problems: list[Proble
                                 line=int(row) + 2,
                                 trial_id=None if ids is None else ids.iloc[row]))
     values = values.where(~bad)
+    numbers = values.astype(float)
+    lo, hi, open_lo, what = COLUMN_RANGES.get(column, (-np.inf, np.inf, False, "a number"))
+    outside = numbers.notna() & ~(np.isfinite(numbers) & ((numbers > lo) if open_lo else
+                                                          (numbers >= lo)) & (numbers <= hi))
+    for row in np.flatnonzero(outside.to_numpy()):
+        bound = f"above {lo:g} and at most {hi:g}" if open_lo else f"{lo:g} to {hi:g}"
+        why = ("is not a finite number" if not np.isfinite(numbers.iloc[row]) else
+               f"is outside the range of {what} ({bound})")
+        problems.append(Problem(label, f"column '{column}': {text.iloc[row]!r} {why}",
+                                line=int(row) + 2,
+                                trial_id=None if ids is None else ids.iloc[row]))
+    values = values.where(~outside)
     return values if kind == "int" else values.astype(float)
 
 

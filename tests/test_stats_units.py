@@ -104,7 +104,7 @@ def test_apa_strings():
                     "partial η² = 0.75, n = 5 subjects")
     assert f_report(4.2, 3.0, 12.0, 0.03) == "F(3, 12) = 4.20, p = .030"
     assert t_report(3.1, 4.0, 0.036, p_holm=0.072, d=1.391, n=5) == \
-        "t(4) = 3.10, p = .036 (Holm: p = .072), Cohen's d = 1.39, n = 5 subjects"
+        "t(4) = 3.10, p = .036 (Holm: p = .072), Cohen's d_av = 1.39, n = 5 subjects"
 
 
 def _study_tables(n_subjects: int, rng) -> dict:
@@ -236,3 +236,14 @@ def test_a_regression_that_fits_exactly_is_not_estimable():
         steps, model = forward_stepwise(pd.DataFrame(rows), "y", form=form)
         assert (model["status"] == "not estimable").all() and model["p"].isna().all()
         assert "exactly" in model["reason"].iloc[0]
+
+
+def test_contrast_effect_size_is_signed_d_av():
+    x = np.array([10.0, 12.0, 11.5, 13.0, 12.2])
+    y = x - np.array([1.0, 1.4, 0.7, 1.2, 0.9])            # every subject lower at "b"
+    data = pd.DataFrame({"subject": [f"S{i}" for i in range(5)] * 2,
+                         "lv": ["a"] * 5 + ["b"] * 5, "y": np.r_[x, y]})
+    con = contrasts(data, "y", "lv", "subject", ["a", "b"], "repeated", analysis="t").iloc[0]
+    d_av = (y.mean() - x.mean()) / math.sqrt((x.var(ddof=1) + y.var(ddof=1)) / 2)
+    assert con["mean_difference"] < 0 and con["cohen_d"] == pytest.approx(d_av, rel=1e-9)
+    assert f"Cohen's d_av = {d_av:.2f}" in con["report"]

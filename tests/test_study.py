@@ -133,3 +133,29 @@ def test_missing_study_toml_and_bad_toml(tiny_study):
     assert "is not valid TOML" in str(load_study(tiny_study).fatal_problems[0])
     (tiny_study / "study.toml").unlink()
     assert "file not found" in str(load_study(tiny_study).fatal_problems[0])
+
+
+def test_impossible_numbers_set_their_trial_aside_with_the_line(tiny_study):
+    """Infinite and physically impossible values are per-row problems, not a stage's crash."""
+    from pipeline.study import load_study
+
+    path = tiny_study / "trials.csv"
+    lines = path.read_text().splitlines()
+    header = lines[0].split(",")
+    row = lines[1].split(",")
+    row[header.index("angle_deg")] = "1e999"
+    row[header.index("reference_current_ma")] = "0"
+    lines[1] = ",".join(row)
+    row = lines[2].split(",")
+    row[header.index("velocity_dps")] = "-60"
+    lines[2] = ",".join(row)
+    path.write_text("\n".join(lines) + "\n")
+    study = load_study(tiny_study)
+    messages = {(p.line, p.message) for p in study.problems}
+    assert (2, "column 'angle_deg': '1e999' is not a finite number") in messages
+    assert (2, "column 'reference_current_ma': '0' is outside the range of a stimulation current "
+               "in mA (above 0 and at most 1000)") in messages
+    assert (3, "column 'velocity_dps': '-60' is outside the range of a set speed in °/s "
+               "(0 to 1000)") in messages
+    assert not study.fatal_problems
+    assert list(study.trials["valid"]) == [False, False, True]

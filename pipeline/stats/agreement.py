@@ -126,7 +126,8 @@ def _paired_over_subjects(a: np.ndarray, b: np.ndarray) -> dict:
                           "error term"}
     t = pg.ttest(a, b, paired=True)
     out = {"t": float(t["T"].iloc[0]), "df": float(t["dof"].iloc[0]),
-           "p": float(t["p_val"].iloc[0]), "cohen_d": float(t["cohen_d"].iloc[0]),
+           "p": float(t["p_val"].iloc[0]),
+           "cohen_d": float(np.sign(np.mean(a - b)) * t["cohen_d"].iloc[0]),   # signed d_av
            "status": "ok", "reason": ""}
     out["report"] = t_report(out["t"], out["df"], out["p"], d=out["cohen_d"], n=int(a.size))
     return out

@@ -255,7 +255,9 @@ def contrasts(d: pd.DataFrame, dv: str, within: str, subject: str, levels: list,
         tv = float(t["T"].iloc[0])
         rows.append({**base, "t": tv, "df": float(t["dof"].iloc[0]), "F": tv * tv,
                      "p": float(t["p_val"].iloc[0]), "ci_low": float(ci[0]),
-                     "ci_high": float(ci[1]), "cohen_d": float(t["cohen_d"].iloc[0])})
+                     "ci_high": float(ci[1]),
+                     # pingouin gives |d_av|; signed like the mean difference
+                     "cohen_d": float(np.sign(diff.mean()) * t["cohen_d"].iloc[0])})
     out = pd.DataFrame(rows, columns=CONTRAST_COLUMNS)
     ok = out["p"].notna()
     if ok.any():

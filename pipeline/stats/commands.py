@@ -30,6 +30,26 @@ def run_on_processed(processed: Path, settings=None) -> dict:
     return out
 
 
+def _record_stats_settings(processed: Path, study) -> None:
+    """settings.json says what made each table: its ``[stats]`` becomes the study's current one;
+    other sections that changed since the run are named (they need `nmes run`)."""
+    import json
+
+    from ..tables import write_json
+
+    path = processed / "settings.json"
+    recorded = json.loads(path.read_text()) if path.is_file() else {}
+    current = study.settings.as_dict()
+    stale = [name for name, body in current.items()
+             if name not in ("stats", "study") and recorded.get(name, body) != body]
+    if stale:
+        click.echo(f"nmes: warning: study.toml's [{'], ['.join(stale)}] settings differ from those "
+                   "the processed tables were made with (settings.json); `nmes stats` reruns only "
+                   f"the statistics: run `nmes run {study.root}` to apply them", err=True)
+    if recorded and recorded.get("stats") != current["stats"]:
+        write_json(path, {**recorded, "stats": current["stats"]})
+
+
 @click.command("stats")
 @click.argument("study_dir", type=click.Path(file_okay=False, path_type=Path),
                 default=Path("raw/example"))
@@ -48,6 +68,7 @@ def stats(study_dir: Path, processed_root: Path):
     from ..tables import check_output_folder
 
     check_output_folder(processed, "processed")  # only a folder nmes owns: else UserError, exit 2
+    _record_stats_settings(processed, study)
     out = run_on_processed(processed, from_study(study))
     anova = out["stats_anova"]
     peaks = out["stats_peak_angles"]
@@ -62,4 +83,5 @@ def stats(study_dir: Path, processed_root: Path):
     click.echo(f"{study.name}: {int((anova['status'] == 'ok').sum()) if len(anova) else 0} "
                f"ANOVA(s), {out['stats_regression']['dv'].nunique() if len(out['stats_regression']) else 0} "
                f"regression(s), {int((pooled['status'] == 'peak').sum()) if len(pooled) else 0} of "
-               f"{len(pooled)} pooled peak angle(s); tables in {processed}", err=True)
+               f"{len(pooled)} pooled peak angle(s); tables in {processed} (the report is rebuilt by "
+               "`nmes run`)", err=True)

@@ -154,8 +154,9 @@ def forward_stepwise(data: pd.DataFrame, dv: str, predictors=PREDICTORS, entry_p
                       "F": F, "df_model": float(final.df_model), "df_resid": df_inf, "p_F": p_F,
                       "predictors": " + ".join(entered), "status": status,
                       "reason": THESIS_NOTE if form == "thesis" else "",
-                      "report": t_report(float(tvals[j]), df_inf, float(pvals[j]), n=n_units,
-                                         unit=unit)
+                      "report": f"{term}: b = {float(params[j]):.4g} (SE {float(bse[j]):.2g}), "
+                                + t_report(float(tvals[j]), df_inf, float(pvals[j]), n=n_units,
+                                           unit=unit)
                       + (f"; model {f_report(F, float(final.df_model), df_inf, p_F)}, "
                          f"R² = {final.rsquared:.2f}" if entered and j == 0 else "")})
     return pd.DataFrame(steps, columns=STEP_COLUMNS), pd.DataFrame(model, columns=MODEL_COLUMNS)

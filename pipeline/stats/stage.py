@@ -154,7 +154,8 @@ def regressions(tables, s: StatsSettings, qa: list):
     if con is None or con.empty or "knee_angle_deg" not in con.columns:
         _qa(qa, "stats/regression", "regression_input", "warn",
             "biodex_contractions is missing: the stepwise regressions are not computed")
-        return pd.DataFrame(columns=STEP_COLUMNS), pd.DataFrame(columns=MODEL_COLUMNS)
+        return (pd.DataFrame(columns=[*STEP_COLUMNS, "headline"]),
+                pd.DataFrame(columns=[*MODEL_COLUMNS, "headline"]))
     data = regression_data(con)
     headline = s.regression_form
     steps, models = [], []
@@ -163,16 +164,19 @@ def regressions(tables, s: StatsSettings, qa: list):
             continue
         for form in FORMS:
             st, mo = forward_stepwise(data, dv, PREDICTORS, s.entry_p, s.confidence, form=form)
-            steps.append(st)
-            models.append(mo)
+            # the form stats.json and the report quote (setting regression_unit)
+            steps.append(st.assign(headline=form == headline))
+            models.append(mo.assign(headline=form == headline))
             status = mo["status"].iloc[0]
             if form == headline and status != "ok":
                 reason = mo["reason"].iloc[0]
                 _qa(qa, f"stats/regression/{dv}", "regression_outcome",
                     "pass" if status.startswith("no predictor") else "warn",
                     f"{dv} ({form} form): {status}" + (f" — {reason}" if reason else ""))
-    return (pd.concat(steps, ignore_index=True) if steps else pd.DataFrame(columns=STEP_COLUMNS),
-            pd.concat(models, ignore_index=True) if models else pd.DataFrame(columns=MODEL_COLUMNS))
+    return (pd.concat(steps, ignore_index=True) if steps else
+            pd.DataFrame(columns=[*STEP_COLUMNS, "headline"]),
+            pd.concat(models, ignore_index=True) if models else
+            pd.DataFrame(columns=[*MODEL_COLUMNS, "headline"]))
 
 
 # ---------------------------------------------------------------------------------------------
