@@ -88,7 +88,10 @@ def run(study_dir: Path, processed_root: Path, reports_root: Path, quiet: bool):
     report = build_report(out_dir, reports_dir, study.name)
     if not quiet:
         n = len(study.trials)
-        click.echo(f"{study.name}: {n - len(ctx.failed_trials)} of {n} trials processed; "
+        status = ctx.tables["qa"]["status"].value_counts()
+        flagged = (f"; qa: {int(status.get('fail', 0))} failed and {int(status.get('warn', 0))} "
+                   "warned check(s)" if status.get("fail", 0) or status.get("warn", 0) else "")
+        click.echo(f"{study.name}: {n - len(ctx.failed_trials)} of {n} trials processed{flagged}; "
                    f"tables in {out_dir}, report {report}", err=True)
     if ctx.stage_errors:
         click.echo(f"nmes: {len(ctx.stage_errors)} stage(s) did not complete; their tables are "
@@ -175,7 +178,7 @@ def validate(study_dir: Path, processed_root: Path):
 @main.command()
 @trial_figure_options("inspect")
 def inspect(trial_id: str, study_dir: Path, out_path: Path | None):
-    """Draw one trial (e.g. S01/isometric/3) with every detected event marked."""
+    """Draw one trial, such as S01/isometric/3, with every detected event marked."""
     from .runner import Context
 
     study = _load_or_exit(study_dir)
@@ -210,7 +213,7 @@ def settings():
     """Print every study.toml setting with its default and meaning.
 
     Keys where nmes's default departs from the thesis (seed 003) on purpose are marked with the
-    thesis's value, which ``[study] preset = "thesis"`` restores, and the reason."""
+    thesis's value, which preset = "thesis" in [study] restores, and the reason."""
     def shown(value):
         return (f'"{value}"' if isinstance(value, str) else
                 str(list(value)) if isinstance(value, tuple) else str(value))

@@ -624,7 +624,8 @@ def load_study(root: Path | str) -> Study:
     root = Path(root)
     problems: list[Problem] = []
     if not root.is_dir():
-        raise StudyError([Problem(str(root), "is not a study folder")])
+        raise StudyError([Problem(str(root), "is not a study folder" if root.exists() else
+                                  "does not exist (give the study folder: nmes run STUDY_DIR)")])
     toml_path = root / "study.toml"
     raw: dict = {}
     if toml_path.is_file():
