@@ -547,6 +547,15 @@ COLUMN_RANGES = {
 }
 
 
+def _is_infinite(text: str) -> bool:
+    """Whether ``text`` reads as ±inf (``inf``, ``1e999``; some pandas versions parse these to
+    NaN, others to inf)."""
+    try:
+        return bool(np.isinf(float(text)))
+    except ValueError:
+        return False
+
+
 def _numeric(frame: pd.DataFrame, column: str, label: str, problems: list[Problem],
              ids: pd.Series | None, kind: str = "float") -> pd.Series:
     """A column as numbers (NaN where empty); non-numbers, infinities and values outside the
@@ -558,7 +567,8 @@ def _numeric(frame: pd.DataFrame, column: str, label: str, problems: list[Proble
         bad |= values.notna() & (values % 1 != 0)
     for row in np.flatnonzero(bad.to_numpy()):
         expected = "a whole number" if kind == "int" else "a number"
-        problems.append(Problem(label, f"column '{column}': {text.iloc[row]!r} is not {expected}",
+        why = "is not a finite number" if _is_infinite(text.iloc[row]) else f"is not {expected}"
+        problems.append(Problem(label, f"column '{column}': {text.iloc[row]!r} {why}",
                                 line=int(row) + 2,
                                 trial_id=None if ids is None else ids.iloc[row]))
     values = values.where(~bad)
