@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 from scipy import optimize
 
-from pipeline.models import cycling as C, fitting as F, params as P, quadriceps as Q
+from pipeline.muscle import cycling as C, fitting as F, params as P, quadriceps as Q
 
 
 def best_of(fn, repeat):

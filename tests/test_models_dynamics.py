@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from pipeline.models import cycling as C, params as P, quadriceps as Q
+from pipeline.muscle import cycling as C, params as P, quadriceps as Q
 
 
 def test_isokinetic_production_matches_tight_reference():

@@ -6,7 +6,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from pipeline.models import curves, params as P, quadriceps as Q
+from pipeline.muscle import curves, params as P, quadriceps as Q
 
 
 def test_delp_curve_passes_through_its_points_and_is_zero_outside():

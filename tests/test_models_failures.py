@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.models import cycling as C, fitting as F, params as P, quadriceps as Q
+from pipeline.muscle import cycling as C, fitting as F, params as P, quadriceps as Q
 from pipeline.models import stage as S
 from pipeline.models.compare import CYCLING_REVOLUTIONS, compare_all
 from pipeline.report import Tables

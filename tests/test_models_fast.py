@@ -5,7 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from pipeline.models import cycling as C, params as P, quadriceps as Q
+from pipeline.muscle import cycling as C, params as P, quadriceps as Q
 
 
 @pytest.mark.parametrize("kind", ["delp", "sarcomere"])

@@ -6,8 +6,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.models import fitting as F, params as P, quadriceps as Q
-from pipeline.models.interaction import parameter_interaction
+from pipeline.muscle import fitting as F, params as P, quadriceps as Q
+from pipeline.muscle.interaction import parameter_interaction
 
 ANGLES = np.array([15, 30, 45, 60, 75, 90.0])
 

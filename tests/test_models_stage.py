@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from pipeline.models import cycling as C, params as P, quadriceps as Q
+from pipeline.muscle import cycling as C, params as P, quadriceps as Q
 from pipeline.models import stage as S
 from pipeline.models.commands import model
 from pipeline.models.compare import CYCLING_REVOLUTIONS

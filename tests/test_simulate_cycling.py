@@ -520,8 +520,8 @@ def test_hill_generator_is_the_bundled_cycling_model(muscle, angles):
     strength set to the model's literature strength (scale factor 1)."""
     import dataclasses
 
-    from pipeline.models import cycling as mc
-    from pipeline.models.params import ActivationParams, default_cycling
+    from pipeline.muscle import cycling as mc
+    from pipeline.muscle.params import ActivationParams, default_cycling
 
     g = c.default_trial_spec().geometry
     m = c.default_trial_spec(muscle=muscle).muscle

@@ -1,22 +1,7 @@
-"""The bundled muscle model (issue 5): seed 000's NMES quadriceps Hill model, seed 003's
-isokinetic cycling model, parameter fitting and the parameter-interaction experiment.
+"""The model stage: the bundled muscle models (:mod:`pipeline.muscle`) fitted to and compared
+with each subject's measured Biodex and cycling curves, the tables of ``nmes model compare`` and
+of ``nmes run``'s ``model`` stage, its report section and the ``nmes model`` commands.
 
-Modules: :mod:`.params` (frozen parameter dataclasses, JSON form), :mod:`.curves` (force–length,
-force–velocity, tendon, pennation), :mod:`.quadriceps` (units, moment arm, isometric
-equilibrium, dynamics), :mod:`.cycling` (leg geometry, muscles, crank torque), :mod:`.fitting`
-(slack lengths, moment arm, Hill constants, strength, variant comparison), :mod:`.interaction`
-(000 §5.4), :mod:`.compare` (measured vs modelled curves, the tables of ``nmes model compare``
-and of the :mod:`.stage` of ``nmes run``), :mod:`.commands` (the ``nmes model`` click group),
-:mod:`.report` (the report section). ``docs/model.md`` compares the model's predictions with
-seed 000's outcomes.
+Modules: :mod:`.compare` (measured vs modelled curves), :mod:`.stage` (the stage),
+:mod:`.report` (the report section), :mod:`.commands` (the ``nmes model`` click group).
 """
-
-from .params import (  # noqa: F401
-    ActivationParams, CyclingMuscleParams, CyclingParams, HillParams, MomentArmQuadratic,
-    MTUParams, QuadricepsParams, SarcomereParams, default_cycling, default_quadriceps,
-    from_dict, load_params, save_params, to_dict,
-)
-from .quadriceps import (  # noqa: F401
-    isokinetic_contraction, isokinetic_curve, isokinetic_torque, isometric_curve,
-    isometric_torque_nm, knee_moment_arm_m,
-)

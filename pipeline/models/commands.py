@@ -20,7 +20,7 @@ import click
 import numpy as np
 import pandas as pd
 
-from .params import CyclingParams, QuadricepsParams, load_params
+from ..muscle.params import CyclingParams, QuadricepsParams, load_params
 
 STUDY_DEFAULT = Path("raw/example")
 
@@ -95,7 +95,7 @@ def model():
 @_json_option
 def predict(angles: str, velocities: str, params_path: Path | None, as_json: bool):
     """Modelled isometric torque per angle and torque at 60° per velocity."""
-    from .quadriceps import isokinetic_torque, isometric_torque_nm
+    from ..muscle.quadriceps import isokinetic_torque, isometric_torque_nm
 
     p = _params(QuadricepsParams, params_path)
     ang = np.array(_floats(angles, "--angles"))
@@ -137,7 +137,7 @@ def cycling(onset, offset, muscle, thigh_m, shank_m, crank_m, hip_x_m, hip_y_m, 
     """Modelled net crank torque in 2° bins for one stimulated muscle group."""
     from dataclasses import replace
 
-    from .cycling import CyclingGeometry, crank_torque_profile
+    from ..muscle.cycling import CyclingGeometry, crank_torque_profile
 
     prm = _params(CyclingParams, params_path)
     if rpm is not None:

@@ -51,12 +51,12 @@ from dataclasses import replace
 import numpy as np
 import pandas as pd
 
-from . import cycling as C
-from .curves import delp_force_length, sarcomere_force_length
-from .fitting import (FitResult, fit_hill_constants, fit_slack_lengths, fit_strength,
+from ..muscle import cycling as C
+from ..muscle.curves import delp_force_length, sarcomere_force_length
+from ..muscle.fitting import (FitResult, fit_hill_constants, fit_slack_lengths, fit_strength,
                       normalise_isometric, paired_test)
-from .params import CyclingParams, QuadricepsParams
-from .quadriceps import isokinetic_torque, isometric_torque_nm, knee_moment_arm_m
+from ..muscle.params import CyclingParams, QuadricepsParams
+from ..muscle.quadriceps import isokinetic_torque, isometric_torque_nm, knee_moment_arm_m
 
 __all__ = ["biodex_inputs", "fit_subject", "fit_verdicts", "summary_notes", "compare_biodex", "compare_cycling",
            "model_curves", "interaction_tables", "compare_all", "PREDICTION_COLUMNS",
@@ -555,7 +555,7 @@ def model_curves(fitted: dict, base: QuadricepsParams | None = None, steps: pd.D
 
 
 def _step_params(row, lit: QuadricepsParams) -> QuadricepsParams:
-    from .params import MomentArmQuadratic
+    from ..muscle.params import MomentArmQuadratic
 
     p = lit.with_slack_lengths(float(row["vastus_slack_m"]), float(row["rectus_slack_m"]))
     return replace(p, force_length=row["force_length"],
@@ -570,7 +570,7 @@ def interaction_tables(iso: pd.DataFrame, kin: pd.DataFrame, base: QuadricepsPar
     flat tables: ``steps`` (with each step's ``fit_status``/``fit_reason``), ``moves``,
     ``correlation`` (long: ``matrix, parameter, other, r``; only from fits that passed) and
     ``tests`` (over subjects). Empty tables when either curve is missing."""
-    from .interaction import parameter_interaction
+    from ..muscle.interaction import parameter_interaction
 
     if iso.empty or kin.empty or iso["knee_angle_deg"].nunique() < 3 or (kin["velocity_dps"] > 0).sum() < 2:
         return {k: pd.DataFrame() for k in ("steps", "moves", "correlation", "tests")}

@@ -26,7 +26,7 @@ import pandas as pd
 
 from ..runner import Context, Stage, qa_rows
 from .compare import CURVE_LABEL, OVER_SUBJECTS, compare_all
-from .fitting import RMS_LIMIT_PERCENT
+from ..muscle.fitting import RMS_LIMIT_PERCENT
 
 #: a fit fails above these RMS errors (% of max): fitting.RMS_LIMIT_PERCENT (seed 000's fits
 #: reached 13.5–13.8 % isometric and 9.4 % isokinetic on real data)

@@ -12,7 +12,7 @@ What is simulated (seed 003 §4.4.1–4.4.4; full description with every paramet
 
   - ``"hill"`` (default; issue 5 item 7): the bundled muscle model of ``pipeline.models`` — Hill
     muscle–tendon units (quadriceps = vastus + rectus femoris, hamstrings, gluteals; literature
-    architecture and moment arms, :class:`~pipeline.models.params.CyclingMuscleParams`) whose fibre
+    architecture and moment arms, :class:`~pipeline.muscle.params.CyclingMuscleParams`) whose fibre
     ODE is integrated over each trial (:class:`HillTrial`) at the trial's true crank angles (with
     the crank's ripple), activation Eq. 4.2.2.4 from the trial's actual switching packets with the
     subject's delays and time constants. The group's ``strength_nm`` (drawn as before) scales the
@@ -131,7 +131,7 @@ def leg_kinematics(geom: LegGeometry, crank_deg) -> dict[str, np.ndarray]:
     ``alpha_t, alpha_s`` (rad), ``knee_flexion_deg``, ``hip_flexion_deg``, ``pedal_abs_deg`` (p),
     ``j11, j12, j21, j22`` (``dP/dq``, m), ``dq_t, dq_s`` (``dq/dphi``, rad/rad), ``valid``.
     """
-    from ..models.cycling import leg_closed_form      # the model's leg, unreachable positions masked
+    from ..muscle.cycling import leg_closed_form      # the model's leg, unreachable positions masked
 
     leg = leg_closed_form(geom.thigh_m, geom.shank_m, geom.crank_m, geom.hip_x_m, geom.hip_y_m,
                           crank_deg, geom.trunk_recline_deg)
@@ -458,9 +458,9 @@ def _check_model(model: str) -> str:
 def _hill_group(muscle: str):
     """The model's units of one group at literature constants, their batch, and the F0 scale
     (model moment per N·m of ``strength_nm``)."""
-    from ..models.cycling import muscle_units, unit_geometry
-    from ..models.params import default_cycling
-    from ..models.quadriceps import MTUBatch, isometric_equilibrium
+    from ..muscle.cycling import muscle_units, unit_geometry
+    from ..muscle.params import default_cycling
+    from ..muscle.quadriceps import MTUBatch, isometric_equilibrium
 
     params = default_cycling()
     units = [u for _, u in muscle_units(params, [muscle])]
@@ -483,7 +483,7 @@ def _hill_group(muscle: str):
 
 
 def _model_geometry(geom: LegGeometry):
-    from ..models.cycling import CyclingGeometry
+    from ..muscle.cycling import CyclingGeometry
     return CyclingGeometry(geom.thigh_m, geom.shank_m, geom.crank_m, geom.hip_x_m, geom.hip_y_m)
 
 
@@ -492,7 +492,7 @@ def hill_unit_geometry(geom: LegGeometry, muscle: str, crank_deg) -> dict:
     and the signed knee/hip moment arms (+ extension) of the group's model units at crank angles,
     from ``pipeline.models``' closed-form leg geometry (the same closed form as
     :func:`leg_kinematics`, checked equal in the tests)."""
-    from ..models.cycling import leg_kinematics as model_kinematics, unit_geometry
+    from ..muscle.cycling import leg_kinematics as model_kinematics, unit_geometry
 
     params, units, _, _ = _hill_group(muscle)
     kin = model_kinematics(_model_geometry(geom), crank_deg, geom.trunk_recline_deg)
@@ -547,7 +547,7 @@ class HillTrial:
 
     def __init__(self, geom: LegGeometry, muscle: MuscleParams, theta_fn, omega_fn, on_s, off_s,
                  t_start: float, t_end: float):
-        from ..models.quadriceps import compile_scalar_rhs, isometric_equilibrium
+        from ..muscle.quadriceps import compile_scalar_rhs, isometric_equilibrium
         from scipy import integrate
 
         params, units, batch, ref = _hill_group(muscle.muscle)
@@ -598,9 +598,9 @@ class HillTrial:
 
     def moments(self, t, kin_theta=None) -> tuple[np.ndarray, np.ndarray]:
         """Knee- and hip-extension moments (N·m) of the group at times ``t`` (full strength)."""
-        from ..models.quadriceps import mtu_state
+        from ..muscle.quadriceps import mtu_state
 
-        from ..models.quadriceps import isometric_equilibrium
+        from ..muscle.quadriceps import isometric_equilibrium
 
         t = np.asarray(t, dtype=float)
         theta = self.theta_fn(t) if kin_theta is None else kin_theta
@@ -679,7 +679,7 @@ def hill_isometric_unit_torque(geom: LegGeometry, muscle: str, n_per_rev: int = 
     """Crank torque (N·m per N·m of strength) of the group's model units held isometric at full
     activation at each crank angle: the sign of the group's torque per unit activation, used for
     its propulsive arc."""
-    from ..models.quadriceps import isometric_equilibrium
+    from ..muscle.quadriceps import isometric_equilibrium
 
     _, _, batch, ref = _hill_group(muscle)
     ug = hill_unit_geometry(geom, muscle, np.arange(n_per_rev) * (360.0 / n_per_rev))

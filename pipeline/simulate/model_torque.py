@@ -3,7 +3,7 @@
 :func:`model_torque_nm` has the signature of :func:`pipeline.simulate.biodex.muscle_torque_nm`
 (``activation, knee_deg, ext_velocity_dps, current_ma, capacity, p``) and can be passed as
 ``torque_model`` to ``simulate_trial`` / ``simulate_subject``. Per subject (cached on the
-subject's constants) it builds a :class:`~pipeline.models.params.QuadricepsParams`
+subject's constants) it builds a :class:`~pipeline.muscle.params.QuadricepsParams`
 (:func:`subject_quadriceps`):
 
 * tendon slack lengths drawn within ±3 % of seed 000 Table 1 (0.156 m, 0.351 m) — the spread of
@@ -34,9 +34,9 @@ from functools import lru_cache
 import numpy as np
 from scipy import optimize
 
-from ..models.curves import hill_force
-from ..models.params import QuadricepsParams, default_quadriceps
-from ..models.quadriceps import isokinetic_torque, isometric_torque_nm, knee_moment_arm_m
+from ..muscle.curves import hill_force
+from ..muscle.params import QuadricepsParams, default_quadriceps
+from ..muscle.quadriceps import isokinetic_torque, isometric_torque_nm, knee_moment_arm_m
 
 __all__ = ["model_torque_nm", "subject_quadriceps", "SubjectMuscle"]
 

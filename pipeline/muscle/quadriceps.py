@@ -55,7 +55,7 @@ def knee_moment_arm_m(knee_flexion_deg, arm: MomentArmQuadratic | None = None):
     """Quadriceps knee moment arm (m) at anatomical knee flexion (deg, flexion positive).
 
     000 Eq. 2 / Eq. 1 with θ = −flexion in rad (the paper's flexion-negative convention; see
-    :class:`~pipeline.models.params.MomentArmQuadratic`).
+    :class:`~pipeline.muscle.params.MomentArmQuadratic`).
     """
     arm = arm or MomentArmQuadratic()
     theta = -np.deg2rad(np.asarray(knee_flexion_deg, dtype=float))
@@ -242,7 +242,7 @@ def isometric_curve(params: QuadricepsParams, knee_flexion_deg=(15, 30, 45, 60, 
 
 def velocity_kernel(batch: MTUBatch) -> Callable:
     """A lean ``v(l_f, l_mt, activation)`` for the whole batch: the same equations as
-    :func:`mtu_state` (and :func:`~pipeline.models.curves.fibre_velocity`), with the constants
+    :func:`mtu_state` (and :func:`~pipeline.muscle.curves.fibre_velocity`), with the constants
     folded once and the lengthening branch evaluated only when some unit lengthens. This is the
     right-hand side of the production integrator; a test checks it against :func:`mtu_state`."""
     from .curves import DELP_TABLE_X, DELP_TABLE_Y, _sarcomere_points

@@ -12,14 +12,14 @@ Sub-models (no feedback from kinetics to kinematics, 003 §4.2):
   kinematic crank angle θ_c = φ − 90° (clockwise from forward horizontal): with this reading the
   printed Eq. 4.2.1.7–4.2.1.8 are satisfied by the closed form to integration accuracy (test).
 * **Muscles** (003 §4.2.2). Quadriceps = vastus + biarticular rectus femoris (seed 000 units),
-  hamstrings, gluteals: one Hill unit each (:class:`~pipeline.models.params.CyclingMuscleParams`
+  hamstrings, gluteals: one Hill unit each (:class:`~pipeline.muscle.params.CyclingMuscleParams`
   for the literature moment arms). Muscle–tendon length = anatomical length + the integral of the
   moment arms over the joint angles (Eq. 4.2.1.13 integrated in closed form). Activation from
   the firing angles with onset/offset delays and first-order rise/fall (Eq. 4.2.2.4), exact
   between switching events. Fibre ODEs of all units are integrated together by LSODA on a
   generated plain-Python right-hand side (:func:`_integrate_scalar`, the production path: ~55 ms
   for 6 revolutions of 4 units) or on the numpy kernel
-  (:func:`~pipeline.models.quadriceps.integrate_fibres`, ``kernel="numpy"``).
+  (:func:`~pipeline.muscle.quadriceps.integrate_fibres`, ``kernel="numpy"``).
 * **Kinetics** (003 §4.2.3). Massless segments (the thesis's nett-force procedure), so pedal
   forces come from the joint moments alone: Eq. 4.2.3.7–4.2.3.8 with m = I = 0
   (:func:`pedal_forces_massless`). Crank torque Eq. 4.2.3.9, converted to the measured
@@ -294,8 +294,8 @@ def _integrate_scalar(batch: MTUBatch, fourier, omega_dps: float, events: dict, 
     (values and exact derivatives at :data:`HERMITE_POINTS` per revolution, interpolation error
     < 1e-10 m, C¹ so the ODE stays smooth), activation from the switching events by bisection
     (exact Eq. 4.2.2.4), velocities from straight-line code generated for the batch
-    (:func:`~pipeline.models.quadriceps.compile_scalar_rhs`).
-    Tolerances as :func:`~pipeline.models.quadriceps.integrate_fibres`' LSODA (rtol 1e-6,
+    (:func:`~pipeline.muscle.quadriceps.compile_scalar_rhs`).
+    Tolerances as :func:`~pipeline.muscle.quadriceps.integrate_fibres`' LSODA (rtol 1e-6,
     atol 1e-9 m); the Jacobian is diagonal (units independent).
     """
     from scipy import integrate

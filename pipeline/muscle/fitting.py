@@ -521,7 +521,7 @@ def fit_hill_constants(data: pd.DataFrame, params: QuadricepsParams | None = Non
 
     ``data``: ``velocity_dps, torque_nm`` (+ ``subject``) with velocity-0 rows as each subject's
     isometric reference (or ``iso_at_60``). Every objective evaluation integrates all velocities
-    as one batch (:func:`~pipeline.models.quadriceps.isokinetic_torque`) at rtol
+    as one batch (:func:`~pipeline.muscle.quadriceps.isokinetic_torque`) at rtol
     :data:`HILL_RTOL`. Parameters: ``a_rel``, ``b_rel_per_s``. Failure and retry: module
     docstring (retry starts: :func:`_hill_data_starts`; ``rms_limit`` defaults to
     ``RMS_LIMIT_PERCENT["isokinetic"]``).
