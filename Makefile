@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP_RUN := $(VENV)/.installed-run
 STAMP_TEST := $(VENV)/.installed-test
 
-.PHONY: run test bench example clean
+.PHONY: run test lint bench example clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -23,8 +23,17 @@ $(STAMP_TEST): pyproject.toml | $(BIN)/python
 run: $(STAMP_RUN)
 	$(BIN)/nmes run raw/example
 
-test: $(STAMP_TEST)
+# The public array API whose numpydoc docstrings ruff checks (ruff.toml; docs/architecture.md).
+DOCSTRING_CHECKED := pipeline/signal.py pipeline/io pipeline/muscle/curves.py \
+	pipeline/muscle/quadriceps.py pipeline/cycling/sync.py pipeline/cycling/kinetics.py
+
+test: $(STAMP_TEST) lint
 	$(BIN)/python -m pytest
+
+# The layers (pyproject's import-linter contracts) and the docstrings.
+lint: $(STAMP_TEST)
+	$(BIN)/lint-imports
+	$(BIN)/ruff check $(DOCSTRING_CHECKED)
 
 bench: $(STAMP_RUN)
 	$(BIN)/python benchmarks/bench_read.py

@@ -12,16 +12,26 @@ the one handler of :class:`NmesGroup`: one ``nmes: ...`` line and its exit statu
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
 import click
+import pandas as pd
 
-from .cycling.commands import residuals, trial_figure_options
-from .models.commands import model
-from .stats.commands import stats
-from .study import BIODEX_SESSIONS, StudyError, is_cycling, load_study, settings_reference
+from . import read
+from .biodex.report import plot_trace
+from .biodex.stage import inspect_trial
+from .cycling.commands import inspect as inspect_cycling, trial_figure_options
+from .report import build_report
+from .runner import Context, output_folders, run_stages
+from .simulate import simulate_study
+from .stages import all_stages
+from .study import BIODEX_SESSIONS, is_cycling, load_usable_study, settings_reference
 from .tables import UserError
+from .validation import validate as run_validation
+
+__all__ = ["main"]
 
 EXIT_TRIAL_FAILED = 1
 EXIT_STUDY_INVALID = 2
@@ -29,8 +39,19 @@ EXIT_INTERNAL_ERROR = 3
 
 
 class NmesGroup(click.Group):
-    """The ``nmes`` group: the one place a :class:`~pipeline.tables.UserError` from any command
-    becomes its one-line message and exit status."""
+    """The ``nmes`` group: its own commands and every registered stage's
+    (:attr:`pipeline.registry.Stage.commands`), and the one place a
+    :class:`~pipeline.tables.UserError` from any command becomes its one-line message and exit
+    status."""
+
+    def _stage_commands(self) -> dict[str, click.Command]:
+        return {c.name: c for stage in all_stages() for c in stage.commands}
+
+    def list_commands(self, ctx):
+        return sorted({*super().list_commands(ctx), *self._stage_commands()})
+
+    def get_command(self, ctx, name):
+        return super().get_command(ctx, name) or self._stage_commands().get(name)
 
     def invoke(self, ctx):
         try:
@@ -47,22 +68,6 @@ def main():
     """nmes: process NMES/FES knee-extension and cycling studies from raw files to a report."""
 
 
-def _load_or_exit(study_dir: Path):
-    try:
-        study = load_study(study_dir)
-    except StudyError as exc:
-        for problem in exc.problems:
-            click.echo(f"nmes: {problem}", err=True)
-        sys.exit(EXIT_STUDY_INVALID)
-    if study.fatal_problems:
-        for problem in study.problems:
-            click.echo(f"nmes: {study_dir}/{problem}", err=True)
-        click.echo(f"nmes: {len(study.fatal_problems)} problem(s) make the study unusable; "
-                   "nothing was processed", err=True)
-        sys.exit(EXIT_STUDY_INVALID)
-    return study
-
-
 @main.command()
 @click.argument("study_dir", type=click.Path(file_okay=False, path_type=Path),
                 default=Path("raw/example"))
@@ -76,14 +81,10 @@ def _load_or_exit(study_dir: Path):
 @click.option("--quiet", is_flag=True, help="No progress bar and no summary.")
 def run(study_dir: Path, processed_root: Path, reports_root: Path, quiet: bool):
     """Process STUDY_DIR (default raw/example) into processed/<study>/ and reports/<study>/."""
-    from .report import build_report
-    from .runner import output_folders, run_stages
-    from .stages import STAGES
-
-    study = _load_or_exit(study_dir)
+    study = load_usable_study(study_dir)
     # both folders checked before anything runs: a refusal leaves everything as it was
     _, reports_dir = output_folders(study, processed_root, reports_root)
-    ctx, out_dir = run_stages(study, STAGES, processed_root, progress=not quiet)
+    ctx, out_dir = run_stages(study, all_stages(), processed_root, progress=not quiet)
     ctx.print_repeats()
     report = build_report(out_dir, reports_dir, study.name)
     if not quiet:
@@ -110,18 +111,15 @@ def run(study_dir: Path, processed_root: Path, reports_root: Path, quiet: bool):
                    "and its checks; nothing is written).")
 def check(study_dir: Path, read_files: bool):
     """Validate STUDY_DIR's settings and tables and list every problem found."""
-    study = _load_or_exit(study_dir)
+    study = load_usable_study(study_dir)
     for problem in study.problems:
         click.echo(f"nmes: {study_dir}/{problem}", err=True)
     n_bad = int((~study.trials["valid"]).sum())
     summary = (f"{study.name}: {len(study.trials)} trials, {len(study.subjects)} subjects, "
                f"{n_bad} trial(s) set aside")
     if read_files:
-        from . import inventory
-        from .runner import Context
-
         ctx = Context(study=study, progress=True)
-        qa = inventory.run(ctx)["qa"]          # read failures are printed as they happen
+        qa = read.stage.run(ctx)["qa"]          # read failures are printed as they happen
         ctx.print_repeats()
         shown = qa[qa["status"].isin(["warn", "fail"])
                    & ~qa["check"].isin(["trial_row", "read"])]
@@ -146,11 +144,7 @@ def validate(study_dir: Path, processed_root: Path):
 
     Rows with a criterion are the issues' acceptance limits; the exit status is 1 if one is not
     met."""
-    import pandas as pd
-
-    from .validate import validate as run_validation
-
-    study = _load_or_exit(study_dir)
+    study = load_usable_study(study_dir)
     processed = processed_root / study.name
     if not (processed / "inventory.parquet").is_file():
         raise click.UsageError(f"{processed} has no tables: run `nmes run {study_dir}` first")
@@ -179,9 +173,7 @@ def validate(study_dir: Path, processed_root: Path):
 @trial_figure_options("inspect")
 def inspect(trial_id: str, study_dir: Path, out_path: Path | None):
     """Draw one trial, such as S01/isometric/3, with every detected event marked."""
-    from .runner import Context
-
-    study = _load_or_exit(study_dir)
+    study = load_usable_study(study_dir)
     rows = study.trials[study.trials["trial_id"] == trial_id]
     if rows.empty:
         raise click.UsageError(f"no trial {trial_id!r} in {study_dir}/trials.csv")
@@ -189,14 +181,9 @@ def inspect(trial_id: str, study_dir: Path, out_path: Path | None):
     out_path = out_path or Path(f"inspect_{trial_id.replace('/', '_')}.png")
     ctx = Context(study=study)
     if session in BIODEX_SESSIONS:
-        from .biodex.report import plot_trace
-        from .biodex.stage import inspect_trial
-
         trace, contractions = inspect_trial(ctx, trial_id)
         fig = plot_trace(trace, contractions, trial_id)
     elif is_cycling(session):
-        from .cycling.commands import inspect as inspect_cycling
-
         click.get_current_context().invoke(inspect_cycling, trial_id=trial_id,
                                            study_dir=study_dir, out_path=out_path)
         return
@@ -206,6 +193,43 @@ def inspect(trial_id: str, study_dir: Path, out_path: Path | None):
     out_path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out_path, dpi=110, metadata={"Software": None})
     click.echo(f"figure written to {out_path}", err=True)
+
+
+def stage_graph() -> list[dict]:
+    """Each stage's declaration (the registry's), in run order, as plain data: what ``nmes stages``
+    prints. ``after`` names the earlier stages whose tables it reads."""
+    rows, made_by = [], {}
+    for stage in all_stages():
+        reads = [*stage.requires, *stage.optional]
+        rows.append({
+            "stage": stage.name, "summary": stage.summary, "requires": list(stage.requires),
+            "optional": list(stage.optional), "provides": list(stage.provides),
+            "settings": list(stage.settings),
+            "after": sorted({made_by[t] for t in reads if t in made_by}),
+            "report": [f.__name__ for f in stage.report],
+            "appendix": [f.__name__ for f in stage.appendix],
+            "commands": [c.name for c in stage.commands]})
+        made_by.update(dict.fromkeys(stage.provides, stage.name))
+    return rows
+
+
+@main.command()
+@click.option("--json", "as_json", is_flag=True, help="Print JSON instead of text.")
+def stages(as_json: bool):
+    """List the stages of nmes run in order: the tables each needs and writes, its settings."""
+    graph = stage_graph()
+    if as_json:
+        click.echo(json.dumps(graph, indent=2))
+        return
+    for row in graph:
+        click.echo(f"{row['stage']}: {row['summary']}")
+        for label, key in (("requires", "requires"), ("reads if present", "optional"),
+                           ("provides", "provides"), ("after stages", "after")):
+            click.echo(f"  {label + ':':<18}{', '.join(row[key]) or '-'}")
+        click.echo(f"  {'settings:':<18}{', '.join(f'[{s}]' for s in row['settings']) or '-'}")
+        sections = row["report"] + [f"{n} (appendix)" for n in row["appendix"]]
+        click.echo(f"  {'report:':<18}{', '.join(sections) or '-'}")
+        click.echo(f"  {'commands:':<18}{', '.join(f'nmes {c}' for c in row['commands']) or '-'}")
 
 
 @main.command()
@@ -249,18 +273,12 @@ def settings():
 def simulate(out_dir: Path, n_subjects, seed: int, scale: str, compress: bool, noise_scale: float,
              passive_drift_scale: float, force: bool):
     """Write a simulated raw study to OUT_DIR, with its ground truth in OUT_DIR/truth/."""
-    from .simulate import simulate_study
-
     if out_dir.exists() and any(out_dir.iterdir()) and not force:
         raise click.UsageError(f"{out_dir} is not empty; choose a new folder or pass --force")
     simulate_study(out_dir, n_subjects=n_subjects, seed=seed, scale=scale, compress=compress,
                    noise_scale=noise_scale, passive_drift_scale=passive_drift_scale)
     click.echo(f"simulated study written to {out_dir}", err=True)
 
-
-main.add_command(residuals)
-main.add_command(model)
-main.add_command(stats)
 
 if __name__ == "__main__":  # pragma: no cover
     main()

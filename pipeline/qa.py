@@ -1,97 +1,62 @@
-"""Quality checks and the QA table.
+"""The QA table: one row per check, written by every stage into ``processed/<study>/qa``.
 
-Each check returns rows of the QA table (:data:`pipeline.runner.QA_COLUMNS`): what was checked,
-``pass``/``warn``/``fail``, the value, the limit, and a message a researcher can act on.
+A row says where the check was made (a trial, a subject-session, the study), which check it was,
+``pass``/``warn``/``fail``, the value found, the limit it was held against and a message a
+researcher can act on (docs/methods.md §QA). Stages build rows with :func:`check` and a ``where``
+from :func:`where`, :func:`where_session` or :func:`where_study`, and return them as one table
+(:func:`qa_rows`) under the key ``"qa"``; the runner concatenates the stages' tables in run order.
 """
 
 from __future__ import annotations
 
-import numpy as np
+from collections.abc import Mapping
+
 import pandas as pd
 
-from .io import Calibration, Recording
-from .study import QASettings
+__all__ = ["QA_COLUMNS", "TRIAL_KEYS", "check", "qa_rows", "where", "where_session",
+           "where_study"]
 
-#: Calibrated channels whose R² the lab sets a floor for (raw-formats §3) → the QA setting.
-R2_FLOORS = {"torque": "calibration_r2_biodex", "angle": "calibration_r2_biodex",
-             "shear_r": "calibration_r2_pedal", "normal_r": "calibration_r2_pedal",
-             "shear_l": "calibration_r2_pedal", "normal_l": "calibration_r2_pedal"}
+#: The columns identifying a trial, in every per-trial table and QA row.
+TRIAL_KEYS = ["trial_id", "subject", "session", "trial"]
 
-
-def calibration_checks(calibration: Calibration, settings: QASettings, where: dict) -> list[dict]:
-    """R² of each calibration line held against the lab's expectation."""
-    rows = []
-    for channel, fit in calibration.fits.items():
-        floor_key = R2_FLOORS.get(channel)
-        if floor_key is None:
-            continue
-        floor = getattr(settings, floor_key)
-        ok = fit.r_squared >= floor
-        rows.append({**where, "check": f"calibration_r2_{channel}",
-                     "status": "pass" if ok else "fail", "value": fit.r_squared, "limit": floor,
-                     "message": "" if ok else (
-                         f"{calibration.source.name}: {channel} calibration R² "
-                         f"{fit.r_squared:.5f} is below the expected {floor} (qa.{floor_key})")})
-    return rows
+#: The QA table's columns, in order.
+QA_COLUMNS = [*TRIAL_KEYS, "stage", "check", "status", "value", "limit", "message"]
 
 
-#: The pedal potentiometers lose the signal once a revolution and read garbage, often a rail, while
-#: the wiper returns (raw-formats §2): counts at the limits there are not clipping.
-SATURATION_EXEMPT = {"pedal_r", "pedal_l"}
+def where(trial: Mapping, stage: str) -> dict:
+    """The QA location of one trial: its :data:`TRIAL_KEYS` and the stage that checked it."""
+    return {k: trial[k] for k in TRIAL_KEYS} | {"stage": stage}
 
 
-def saturation_checks(recording: Recording, where: dict) -> list[dict]:
-    """Channels whose A/D counts hit the converter's limits (clipped signal)."""
-    rows = []
-    for channel, n in recording.saturated_samples().items():
-        if n and channel not in SATURATION_EXEMPT:
-            rows.append({**where, "check": f"saturation_{channel}", "status": "warn",
-                         "value": float(n), "limit": 0.0,
-                         "message": f"{recording.source.name}: {n} samples of '{channel}' at the "
-                                    f"A/D limits (0 or {recording.adc_max_count}): clipped"})
-    return rows
+def where_session(subject: str, session: str, stage: str) -> dict:
+    """The QA location of a subject-session as a whole (no trial): e.g. its calibration."""
+    return {"trial_id": "", "subject": subject, "session": session, "trial": pd.NA,
+            "stage": stage}
 
 
-def _inventory_where(row) -> dict:
-    return {k: row[k] for k in ("trial_id", "subject", "session", "trial")} | {"stage": "read"}
+def where_study(stage: str) -> dict:
+    """The QA location of the study as a whole: a check across subjects."""
+    return where_session("", "", stage)
 
 
-def duration_checks(inventory: pd.DataFrame, settings: QASettings) -> list[dict]:
-    """Recordings that look cut short. A file truncated at a line boundary (or gzip-compressed
-    after it was cut) reads as a valid, shorter recording, so lengths are compared: the two
-    computers of a cycling trial with each other, and every recording with the median of the
-    like trials (same ``active`` and ``velocity_dps``) of its subject and session
-    (``qa.min_duration_fraction``)."""
-    rows = []
-    ok = inventory[inventory["read_status"] == "ok"]
-    if "c1_duration_s" in ok:
-        gap = (ok["duration_s"] - ok["c1_duration_s"]).abs()   # NaN (no log) never exceeds
-        for (_, r), g in zip(ok.iterrows(), gap):
-            if g > settings.max_computer_mismatch_s:
-                shorter = "Computer 2's recording" if r["duration_s"] < r["c1_duration_s"] \
-                    else "Computer 1's log"
-                rows.append(_inventory_where(r) | {
-                    "check": "computer_length_mismatch", "status": "warn", "value": float(g),
-                    "limit": settings.max_computer_mismatch_s,
-                    "message": f"{shorter} is {g:.1f} s shorter than the other computer's "
-                               f"({r['duration_s']:.1f} s vs {r['c1_duration_s']:.1f} s): "
-                               "a file may be cut short"})
-    # not by angle: isometric trials at each angle last as long, and one per angle is too few
-    like = [c for c in ("subject", "session", "active", "velocity_dps") if c in ok]
-    if "duration_s" in ok and len(ok):
-        # empty angle/velocity (cycling, moving trials) is a value of its own, not a dropped group
-        keyed = ok.assign(**{c: ok[c].astype(str).fillna("") for c in like})
-        for _, g in keyed.groupby(like, sort=False, dropna=False):
-            if len(g) < 3:
-                continue
-            median = float(np.median(g["duration_s"]))
-            short = g[g["duration_s"] < settings.min_duration_fraction * median]
-            for _, r in short.iterrows():
-                rows.append(_inventory_where(r) | {
-                    "check": "short_recording", "status": "warn",
-                    "value": float(r["duration_s"]),
-                    "limit": settings.min_duration_fraction * median,
-                    "message": f"{r['duration_s']:.1f} s long, under "
-                               f"{settings.min_duration_fraction:g} × the {median:.1f} s median "
-                               "of the subject-session's like trials: cut short?"})
-    return rows
+def check(where: Mapping, name: str, status: str, value: float | None = None,
+          limit: float | None = None, message: str | None = None) -> dict:
+    """One QA row: check ``name`` at ``where`` gave ``status`` (``pass``, ``warn`` or ``fail``).
+
+    ``value`` and ``limit`` are what was measured and what it was held against (same unit);
+    left out (``None``) they are empty in the table, as is a ``message`` left out.
+    """
+    row = {**where, "check": name, "status": status}
+    for key, given in (("value", value), ("limit", limit), ("message", message)):
+        if given is not None:
+            row[key] = given
+    return row
+
+
+def qa_rows(rows: list[dict]) -> pd.DataFrame:
+    """A QA table with the standard columns (:data:`QA_COLUMNS`), whatever subset each row gives."""
+    frame = pd.DataFrame(rows, columns=QA_COLUMNS)
+    if not len(frame):
+        return frame
+    frame["trial"] = pd.to_numeric(frame["trial"], errors="coerce").astype("Int64")
+    return frame.astype({"value": float, "limit": float})

@@ -1,9 +1,10 @@
 """The stage runner: each stage reads named tables and writes named tables.
 
-A :class:`Stage` declares the tables it ``requires`` and ``provides`` and is a plain function of a
-:class:`Context`. Stages are listed once, in :data:`pipeline.stages.STAGES`; adding one means
-writing its module and adding it to that list, without editing the others. Every stage may also
-return a ``qa`` table: the runner concatenates them all into ``processed/<study>/qa``.
+A stage (:class:`pipeline.registry.Stage`) declares the tables it ``requires``, reads when present
+(``optional``) and ``provides``, and is a plain function of a :class:`Context`. The stages are
+listed once, in :data:`pipeline.stages.PACKAGES`; :func:`run_stages` runs whichever list it is
+given, in order. Every stage may also return a ``qa`` table (:mod:`pipeline.qa`): the runner
+concatenates them all into ``processed/<study>/qa``.
 """
 
 from __future__ import annotations
@@ -14,29 +15,24 @@ import sys
 import tempfile
 import traceback
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
+import click
 import numpy as np
 import pandas as pd
 
 from . import io as rawio
+from .qa import check, qa_rows, where_study
+from .registry import Stage
 from .study import Study
 from .tables import (UserError, _umask, check_output_folder, claim_output_folder,
-                     is_nmes_file, output_errors, write_json, write_marker, write_table)
+                     is_nmes_file, output_errors, read_table, write_json, write_marker,
+                     write_table)
 
-QA_COLUMNS = ["trial_id", "subject", "session", "trial", "stage", "check", "status", "value",
-              "limit", "message"]
-
-
-def qa_rows(rows: list[dict]) -> pd.DataFrame:
-    """A QA table with the standard columns, whatever subset each row gives."""
-    frame = pd.DataFrame(rows, columns=QA_COLUMNS)
-    if not len(frame):
-        return frame
-    frame["trial"] = pd.to_numeric(frame["trial"], errors="coerce").astype("Int64")
-    return frame.astype({"value": float, "limit": float})
+__all__ = ["Context", "RunResult", "carry_trial_columns", "output_folders", "rewrite_stage_tables",
+           "run_stages"]
 
 
 def rewrite_stage_tables(processed: Path, stage: str, tables: dict[str, pd.DataFrame]) -> None:
@@ -44,8 +40,6 @@ def rewrite_stage_tables(processed: Path, stage: str, tables: dict[str, pd.DataF
     ``nmes model compare``): each table replaced atomically, and that stage's rows of ``qa``
     (``tables["qa"]``) replacing the ones the last run wrote. ``processed`` must be a folder nmes
     owns (an earlier version's is adopted and marked): otherwise :class:`UserError`."""
-    from .tables import read_table
-
     claim_output_folder(processed, "processed")   # an nmes folder, or a refusal (UserError)
     tables = dict(tables)
     qa_new = tables.pop("qa", qa_rows([]))
@@ -143,24 +137,10 @@ class Context:
         rows = [row for _, row in items.iterrows()] if isinstance(items, pd.DataFrame) else list(
             items)
         if self.progress and sys.stderr.isatty():
-            import click
-
             with click.progressbar(rows, label=label, file=sys.stderr) as bar:
                 yield from bar
         else:
             yield from rows
-
-
-@dataclass(frozen=True)
-class Stage:
-    """A stage: ``run`` returns its tables; ``finish``, if given, writes anything else it owns
-    (e.g. ``stats.json``) into the study's processed folder once every table is written."""
-
-    name: str
-    requires: tuple[str, ...]
-    provides: tuple[str, ...]
-    run: Callable[[Context], dict[str, pd.DataFrame]]
-    finish: Callable[[Context, Path], None] | None = None
 
 
 @dataclass
@@ -202,7 +182,7 @@ def output_folders(study: Study, processed_root: Path, reports_root: Path) -> tu
     return folders["processed"], folders["reports"]
 
 
-def run_stages(study: Study, stages: list[Stage], processed_root: Path,
+def run_stages(study: Study, stages: Sequence[Stage], processed_root: Path,
                progress: bool = False) -> tuple[Context, Path]:
     """Run ``stages`` in order and write their tables to ``processed_root/<study>/``.
 
@@ -235,7 +215,7 @@ def run_stages(study: Study, stages: list[Stage], processed_root: Path,
     return ctx, final
 
 
-def _run_into(study: Study, stages: list[Stage], out_dir: Path, progress: bool) -> Context:
+def _run_into(study: Study, stages: Sequence[Stage], out_dir: Path, progress: bool) -> Context:
     ctx = Context(study=study, progress=progress)
     qa_parts = []
     for problem in study.problems:
@@ -243,9 +223,8 @@ def _run_into(study: Study, stages: list[Stage], out_dir: Path, progress: bool) 
             ctx.report_failure(problem.trial_id, str(problem))
         elif problem.warning:
             print(f"nmes: {study.root}/{problem}", file=sys.stderr)
-            qa_parts.append(qa_rows([{"trial_id": "", "subject": "", "session": "",
-                                      "trial": pd.NA, "stage": "study", "check": "study_warning",
-                                      "status": "warn", "message": str(problem)}]))
+            qa_parts.append(qa_rows([check(where_study("study"), "study_warning", "warn",
+                                           message=str(problem))]))
     for stage in stages:
         missing = [t for t in stage.requires if t not in ctx.tables]
         if missing:
@@ -263,8 +242,9 @@ def _run_into(study: Study, stages: list[Stage], out_dir: Path, progress: bool) 
                        "please report it with the study's files")
             ctx.stage_errors[stage.name] = message
             print(f"nmes: {message}", file=sys.stderr)
-            qa_parts.append(qa_rows([{"trial_id": "", "stage": stage.name, "check": "stage",
-                                      "status": "fail", "message": message}]))
+            # trial_id "" but subject and session empty (NaN): the row of a stage, not a trial
+            qa_parts.append(qa_rows([check({"trial_id": "", "stage": stage.name}, "stage",
+                                           "fail", message=message)]))
             continue
         unexpected = set(produced) - set(stage.provides) - {"qa"}
         if unexpected:

@@ -7,7 +7,17 @@ returns new samples; none keeps state.
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 from scipy import signal
+from scipy.interpolate import CubicSpline
+from scipy.ndimage import median_filter
+
+__all__ = [
+    "mains_amplitude", "remove_mains", "butterworth_zero_lag", "runs", "merge_runs",
+    "unwrap_deg", "edge_times", "level_crossing_times", "typical_step", "despike",
+    "ResidualAnalysis", "residual_analysis", "sample_rate_hz", "hum_amplitude",
+    "circular_mean_deg",
+]
 
 
 def mains_amplitude(x: np.ndarray, fs: float, mains_hz: float = 50.0) -> float:
@@ -16,6 +26,21 @@ def mains_amplitude(x: np.ndarray, fs: float, mains_hz: float = 50.0) -> float:
     The record is cut to a whole number of mains periods so that the bin falls exactly on the
     mains frequency; a Hann window would leak slow signal content less but is not needed for the
     detection this serves. Returns 0 when the rate cannot carry the mains frequency.
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        Signal whose mains component is measured, any unit; shape (n,).
+    fs : float
+        Sampling rate [Hz].
+    mains_hz : float, default 50.0
+        Mains frequency [Hz] (``filter.mains_hz``).
+
+    Returns
+    -------
+    float
+        Peak amplitude of the mains sinusoid, in the unit of ``x``; 0 when ``fs`` is not above
+        twice ``mains_hz`` or the record holds fewer than four mains periods.
     """
     x = np.asarray(x, dtype=float)
     if fs <= 2 * mains_hz or x.size < fs / mains_hz * 4:
@@ -32,6 +57,23 @@ def remove_mains(x: np.ndarray, fs: float, mains_hz: float = 50.0,
 
     ``scipy.signal.iirnotch`` with quality factor ``quality`` (−3 dB bandwidth mains_hz/quality),
     applied with ``filtfilt``. Signals sampled too slowly to carry mains are returned unchanged.
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        Signal to notch, any unit; shape (n,).
+    fs : float
+        Sampling rate of ``x`` [Hz].
+    mains_hz : float, default 50.0
+        Frequency notched out [Hz].
+    quality : float, default 30.0
+        Notch quality factor (dimensionless): centre frequency over −3 dB bandwidth.
+
+    Returns
+    -------
+    numpy.ndarray
+        Filtered samples, in the unit of ``x``; shape (n,). A copy of ``x`` when ``fs`` is not
+        above twice ``mains_hz``.
     """
     x = np.asarray(x, dtype=float)
     if fs <= 2 * mains_hz:
@@ -49,6 +91,29 @@ def butterworth_zero_lag(x: np.ndarray, fs: float, cutoff_hz: float, order: int 
     cut-off is raised by Winter's correction so that the *combined* response is −3 dB at
     ``cutoff_hz``: for the prewarped analogue frequency, ω_design = ω_c / C with
     C = (2^(1/2) − 1)^(1/(2·n)) and n = order/2 the order of one pass.
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        Signal samples, any unit; filtered along ``axis``.
+    fs : float
+        Sampling rate of ``x`` along ``axis`` [Hz].
+    cutoff_hz : float
+        Cut-off of the combined (two-pass) response, −3 dB there [Hz].
+    order : int, default 4
+        Overall order of the two passes; even.
+    axis : int, default -1
+        Axis of ``x`` along which time runs.
+
+    Returns
+    -------
+    numpy.ndarray
+        Filtered samples, in the unit of ``x``; the shape of ``x``.
+
+    Raises
+    ------
+    ValueError
+        If ``order`` is odd, or the corrected design cut-off is not below the Nyquist frequency.
     """
     if order % 2:
         raise ValueError("a zero-lag filter has even overall order (two passes)")
@@ -63,7 +128,20 @@ def butterworth_zero_lag(x: np.ndarray, fs: float, cutoff_hz: float, order: int 
 
 
 def runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Start and stop (exclusive) indices of each run of True in ``mask``."""
+    """Start and stop (exclusive) indices of each run of True in ``mask``.
+
+    Parameters
+    ----------
+    mask : numpy.ndarray
+        Boolean (or truthy) samples; shape (n,).
+
+    Returns
+    -------
+    starts : numpy.ndarray
+        Index of the first sample of each run [samples]; int, shape (k,).
+    stops : numpy.ndarray
+        Index one past the last sample of each run [samples]; int, shape (k,).
+    """
     padded = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
     edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
     return edges[0::2], edges[1::2]
@@ -71,7 +149,23 @@ def runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def merge_runs(starts: np.ndarray, stops: np.ndarray, min_gap: int) -> tuple[np.ndarray,
                                                                               np.ndarray]:
-    """Join runs separated by fewer than ``min_gap`` samples."""
+    """Join runs separated by fewer than ``min_gap`` samples.
+
+    Parameters
+    ----------
+    starts, stops : numpy.ndarray
+        Runs as from :func:`runs`: first and one-past-last index [samples], in order; int,
+        shape (k,).
+    min_gap : int
+        Smallest gap kept between two runs (next start − previous stop) [samples].
+
+    Returns
+    -------
+    starts : numpy.ndarray
+        First index of each merged run [samples]; int, shape (m,), m ≤ k.
+    stops : numpy.ndarray
+        One-past-last index of each merged run [samples]; int, shape (m,).
+    """
     if starts.size == 0:
         return starts, stops
     keep = np.concatenate([[True], starts[1:] - stops[:-1] >= min_gap])
@@ -89,6 +183,18 @@ def unwrap_deg(angle_deg: np.ndarray, period_deg: float = 360.0) -> np.ndarray:
 
     Consecutive samples are taken to differ by less than half a period, so a packet stall of
     200 ms at 50 rpm (60°) is still unwrapped correctly.
+
+    Parameters
+    ----------
+    angle_deg : numpy.ndarray
+        Wrapped angle [deg]; shape (n,).
+    period_deg : float, default 360.0
+        Period of the wrapping [deg].
+
+    Returns
+    -------
+    numpy.ndarray
+        Cumulative angle [deg], starting at ``angle_deg[0]``; float, shape (n,).
     """
     return np.unwrap(np.asarray(angle_deg, dtype=float), period=period_deg)
 
@@ -101,6 +207,22 @@ def edge_times(time_s: np.ndarray, x: np.ndarray, threshold: float,
     the other. For a step that falls between two samples this puts the edge at the point where the
     line between them meets the threshold (mid-interval for a threshold half-way between the
     levels): unbiased when the true edge is uniformly placed within the interval.
+
+    Parameters
+    ----------
+    time_s : numpy.ndarray
+        Sample times [s], increasing; shape (n,).
+    x : numpy.ndarray
+        Signal samples, any unit; shape (n,).
+    threshold : float
+        Crossing level, in the unit of ``x``.
+    falling : bool, default True
+        Find downward crossings (from above ``threshold`` to at or below it); upward if False.
+
+    Returns
+    -------
+    numpy.ndarray
+        Crossing times [s], in order; float, shape (k,).
     """
     t = np.asarray(time_s, dtype=float)
     v = np.asarray(x, dtype=float)
@@ -119,9 +241,28 @@ def level_crossing_times(time_s: np.ndarray, cumulative_deg: np.ndarray, angle_d
     (monotone for forward rotation) evaluated at each level, so the time falls between the packets
     that bracket it rather than at the nearest packet. Returns ``(times, index)`` where ``index``
     is the sample before each crossing (to judge the packet gap it fell in).
-    """
-    from scipy.interpolate import CubicSpline
 
+    Parameters
+    ----------
+    time_s : numpy.ndarray
+        Sample times [s], increasing; shape (n,).
+    cumulative_deg : numpy.ndarray
+        Cumulative (unwrapped) angle [deg], e.g. from :func:`unwrap_deg`; shape (n,). Samples
+        that do not increase it are skipped (a repeated count cannot be inverted); linear
+        interpolation replaces the spline when fewer than four samples remain.
+    angle_deg : float
+        The angle whose every passage is wanted [deg], e.g. the switch angle.
+    period_deg : float, default 360.0
+        Period of the angle [deg].
+
+    Returns
+    -------
+    times : numpy.ndarray
+        Crossing times [s], in order; float, shape (k,). Empty when fewer than two samples
+        increase the angle or no level lies within its range.
+    index : numpy.ndarray
+        Index into ``time_s`` of the sample before each crossing; int, shape (k,).
+    """
     t = np.asarray(time_s, dtype=float)
     a = np.asarray(cumulative_deg, dtype=float)
     keep = np.r_[True, np.diff(a) > 0]          # a repeated count cannot be inverted
@@ -141,8 +282,21 @@ def level_crossing_times(time_s: np.ndarray, cumulative_deg: np.ndarray, angle_d
 
 
 def typical_step(x: np.ndarray) -> float:
-    """The median non-zero change between consecutive samples: at least one A/D step of a
-    quantised recording (0 for a constant one)."""
+    """The median non-zero change between consecutive samples.
+
+    At least one A/D step of a quantised recording (0 for a constant one).
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        Signal whose step is measured, any unit; shape (n,).
+
+    Returns
+    -------
+    float
+        Median absolute non-zero sample-to-sample change, in the unit of ``x``; 0 when ``x``
+        never changes.
+    """
     steps = np.abs(np.diff(np.asarray(x, dtype=float)))
     steps = steps[steps > 0]
     return float(np.median(steps)) if steps.size else 0.0
@@ -163,9 +317,29 @@ def despike(x: np.ndarray, threshold_mad: float, width: int = 5,
     scale. ``min_scale``: that floor given by the caller, for a signal no longer quantised (taken
     from the recording before a notch filter smoothed its steps away). ``protect``: a boolean
     mask of samples never taken for spikes (where fast genuine changes are measured).
-    """
-    from scipy.ndimage import median_filter
 
+    Parameters
+    ----------
+    x : numpy.ndarray
+        Signal to clean, any unit; shape (n,).
+    threshold_mad : float
+        Spike threshold in robust standard deviations (dimensionless); not finite: no
+        despiking.
+    width : int, default 5
+        Length of the running median [samples].
+    min_scale : float, optional
+        Floor of the robust scale, in the unit of ``x``; default :func:`typical_step` of ``x``.
+    protect : numpy.ndarray, optional
+        Boolean mask, shape (n,): samples never taken for spikes.
+
+    Returns
+    -------
+    cleaned : numpy.ndarray
+        Copy of ``x`` with the spikes interpolated, in the unit of ``x``; float, shape (n,).
+    n_spikes : int
+        Number of samples replaced; 0 (and ``x`` unchanged) when ``x`` is shorter than
+        ``width``, its scale is 0, or every sample would be a spike.
+    """
     v = np.asarray(x, dtype=float)
     if v.size < width or not np.isfinite(threshold_mad):
         return v.copy(), 0
@@ -201,6 +375,20 @@ class ResidualAnalysis:
     ``fit_range_hz`` (the noise-dominated region); ``cutoff_hz``: the frequency where the
     residual curve falls to the line's zero-frequency intercept (Winter's choice, equal signal
     distortion and noise passed). NaN if the residuals never fall that low.
+
+    Parameters
+    ----------
+    cutoffs_hz : numpy.ndarray
+        Grid of trial cut-offs [Hz]; shape (m,).
+    residuals : numpy.ndarray
+        RMS residual at each cut-off, in the signal's unit; shape (m,).
+    noise_line : tuple of float
+        ``(intercept, slope)`` of the noise line: intercept in the signal's unit, slope in the
+        signal's unit per Hz.
+    fit_range_hz : tuple of float
+        ``(lo, hi)`` cut-offs over which the noise line was fitted [Hz].
+    cutoff_hz : float
+        The chosen cut-off [Hz]; NaN if the residuals never fall to the intercept.
     """
 
     def __init__(self, cutoffs_hz, residuals, noise_line, fit_range_hz, cutoff_hz):
@@ -211,8 +399,14 @@ class ResidualAnalysis:
         self.cutoff_hz = cutoff_hz
 
     def as_frame(self):
-        import pandas as pd
+        """The residual curve and the noise line as a table, one row per trial cut-off.
 
+        Returns
+        -------
+        pandas.DataFrame
+            Columns ``cutoff_hz`` [Hz], ``residual`` and ``noise_line`` (both in the signal's
+            unit); one row per grid point.
+        """
         a, b = self.noise_line
         return pd.DataFrame({"cutoff_hz": self.cutoffs_hz, "residual": self.residuals,
                              "noise_line": a + b * self.cutoffs_hz})
@@ -229,6 +423,26 @@ def residual_analysis(x: np.ndarray, fs: float, cutoffs_hz: np.ndarray | None = 
     the line fitted there, extrapolated to 0 Hz, gives the noise RMS ``a``. The chosen cut-off is
     the lowest fc with ``R(fc) ≤ a`` (linearly interpolated between grid points).
     ``fit_range_hz`` defaults to the upper half of the grid.
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        Signal to analyse, any unit; shape (n,).
+    fs : float
+        Sampling rate [Hz].
+    cutoffs_hz : numpy.ndarray, optional
+        Grid of trial cut-offs [Hz], increasing; default 0.5 Hz to 0.4·fs in 0.5 Hz steps.
+    order : int, default 4
+        Overall order of the zero-lag filter (see :func:`butterworth_zero_lag`).
+    fit_range_hz : tuple of float, optional
+        ``(lo, hi)`` cut-offs [Hz] over which the noise line is fitted; default the upper half
+        of the grid.
+
+    Returns
+    -------
+    ResidualAnalysis
+        The residual curve, the noise line and the chosen cut-off [Hz] (NaN if the residuals
+        never fall to the noise line's intercept).
     """
     x = np.asarray(x, dtype=float)
     if cutoffs_hz is None:
@@ -249,3 +463,68 @@ def residual_analysis(x: np.ndarray, fs: float, cutoffs_hz: np.ndarray | None = 
             r0, r1 = res[i - 1], res[i]
             cutoff = float(fc[i - 1] + (r0 - intercept) / (r0 - r1) * (fc[i] - fc[i - 1]))
     return ResidualAnalysis(fc, res, (float(intercept), float(slope)), tuple(fit_range_hz), cutoff)
+
+
+def sample_rate_hz(time_s: np.ndarray) -> float:
+    """Sampling rate of a recording from its timestamps: the reciprocal of the median interval.
+
+    The median, not the mean, so that a dropped or doubled sample does not move the rate.
+
+    Parameters
+    ----------
+    time_s : numpy.ndarray
+        Sample times [s], increasing; shape (n,), n ≥ 2.
+
+    Returns
+    -------
+    float
+        Sampling rate [Hz].
+    """
+    return 1.0 / np.median(np.diff(time_s))
+
+
+def hum_amplitude(x: np.ndarray, fs: float, mains_hz: float = 50.0) -> float:
+    """Amplitude of the mains hum on ``x`` once its slow content is removed.
+
+    The signal minus its zero-lag low-pass (:func:`butterworth_zero_lag` at min(10 Hz, 0.4·fs))
+    leaves the fast part, whose mains component :func:`mains_amplitude` measures: a slow
+    contraction or pedal force then does not leak into the mains bin.
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        The recorded signal (torque, a pedal force), any unit; shape (n,).
+    fs : float
+        Its sampling rate [Hz].
+    mains_hz : float, default 50.0
+        The lab's mains frequency [Hz].
+
+    Returns
+    -------
+    float
+        Hum amplitude, in the unit of ``x``; 0 when ``fs`` cannot carry the mains frequency.
+    """
+    return mains_amplitude(x - butterworth_zero_lag(x, fs, min(10.0, 0.4 * fs)), fs, mains_hz)
+
+
+def circular_mean_deg(angle_deg) -> float:
+    """Circular mean of angles.
+
+    arctan2 of the mean sine and mean cosine. Not ``scipy.stats.circmean``: that sums rather
+    than averages and converts with other constants, which differs in the last bit for about one
+    input in twenty, and the tables are kept byte-for-byte reproducible across versions.
+
+    Parameters
+    ----------
+    angle_deg : array_like
+        Angles [deg], any range.
+
+    Returns
+    -------
+    float
+        Mean direction [deg] in [0, 360); NaN for no angles.
+    """
+    x = np.deg2rad(np.asarray(angle_deg, dtype=float))
+    if x.size == 0:
+        return float("nan")
+    return float(np.rad2deg(np.arctan2(np.sin(x).mean(), np.cos(x).mean())) % 360.0)

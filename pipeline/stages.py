@@ -1,9 +1,21 @@
-"""The stages of ``nmes run``, in order. A new stage is a module with a ``STAGE``, added here."""
+"""The stages of ``nmes run``, listed once, in run order.
 
-from . import inventory
-from .biodex import stage as biodex
-from .cycling import stage as cycling
-from .models import stage as model
-from .stats import stage as stats
+Each package registers its stage with one :func:`pipeline.registry.register` call in its
+``__init__``; :data:`PACKAGES` is the run order. Stages registered otherwise (a plugin's, a
+test's) run after these, in the order they were registered.
+"""
 
-STAGES = [inventory.STAGE, biodex.STAGE, cycling.STAGE, model.STAGE, stats.STAGE]
+from __future__ import annotations
+
+from . import biodex, cycling, models, read, stats
+from .registry import Stage, registered
+
+__all__ = ["PACKAGES", "all_stages"]
+
+PACKAGES = (read, biodex, cycling, models, stats)
+
+
+def all_stages() -> list[Stage]:
+    """Every stage, in run order: :data:`PACKAGES`' stages, then any other registered ones."""
+    listed = [package.STAGE for package in PACKAGES]
+    return listed + [s for s in registered() if s not in listed]

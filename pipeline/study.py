@@ -13,6 +13,7 @@ in one pass. Problems are of two kinds:
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import tomllib
 import types
 import typing
@@ -21,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
+from .tables import UserError
 
 # ---------------------------------------------------------------------------------------------
 # Settings
@@ -239,8 +242,6 @@ SECTIONS = typing.get_type_hints(Settings)
 
 def _did_you_mean(given, known) -> str:
     """``" (did you mean 'x'?)"`` for a near miss among ``known`` names, else ``""``."""
-    import difflib
-
     if not isinstance(given, str):
         return ""
     close = difflib.get_close_matches(given, [str(k) for k in known or ()], n=1, cutoff=0.75)
@@ -669,6 +670,20 @@ def load_study(root: Path | str) -> Study:
     trials = _validate_trials(root, tables["trials"], settings.study.trials, subjects, problems)
     return Study(root=root, name=name, settings=settings, subjects=subjects, trials=trials,
                  problems=problems)
+
+
+def load_usable_study(root: Path | str) -> Study:
+    """:func:`load_study` for a command: a study that cannot be processed is a
+    :class:`~pipeline.tables.UserError` (exit status 2) whose lines name every problem."""
+    try:
+        study = load_study(root)
+    except StudyError as exc:
+        raise UserError("\n".join(str(p) for p in exc.problems)) from None
+    if study.fatal_problems:
+        raise UserError("\n".join([*(f"{root}/{p}" for p in study.problems),
+                                   f"{len(study.fatal_problems)} problem(s) make the study "
+                                   "unusable; nothing was processed"]))
+    return study
 
 
 def require_study(root: Path | str) -> Study:

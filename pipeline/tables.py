@@ -11,6 +11,7 @@ docs/output-layout.md describes the layout.
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import os
 import re
@@ -18,6 +19,9 @@ import tempfile
 from pathlib import Path
 
 import pandas as pd
+
+from . import __version__
+from .registry import table_names
 
 
 def _umask() -> int:
@@ -51,8 +55,6 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 def write_table(directory: Path, name: str, frame: pd.DataFrame) -> list[Path]:
     """``<name>.parquet`` and ``<name>.csv`` in ``directory``; returns both paths."""
-    import io
-
     frame = frame.reset_index(drop=True)
     # text columns as plain objects, whether built in memory or read back (pandas' "str"
     # dtype), so that a table rewritten from processed/ has the same schema and bytes
@@ -104,14 +106,6 @@ _OTHER_FILES = {"processed": frozenset({"settings.json", "stats.json"}),
 _TEMP_FILE = re.compile(r"\.(?P<file>.+)\.[a-z0-9_]{8}\.tmp")
 
 
-def _table_names() -> frozenset[str]:
-    """Every table a stage declares, and ``qa``. Every earlier version of nmes wrote a subset of
-    these names (checked against the project's history when the marker was introduced)."""
-    from .stages import STAGES  # late: the stages import the runner, which imports this module
-
-    return frozenset({"qa", *(name for stage in STAGES for name in stage.provides)})
-
-
 def is_nmes_file(kind: str, name: str) -> bool:
     """Whether ``name`` is a file nmes writes in an output folder of ``kind`` ("processed" or
     "reports"): the marker, a table's ``.parquet``/``.csv``, ``settings.json``, ``stats.json``
@@ -122,13 +116,11 @@ def is_nmes_file(kind: str, name: str) -> bool:
     if name == MARKER or name in _OTHER_FILES[kind]:
         return True
     stem, _, ext = name.rpartition(".")
-    return kind == "processed" and ext in ("parquet", "csv") and stem in _table_names()
+    return kind == "processed" and ext in ("parquet", "csv") and stem in table_names()
 
 
 def marker_payload(kind: str) -> dict:
     """What the marker of a ``kind`` folder says: the same bytes on every run of a version."""
-    from . import __version__
-
     return {"kind": kind, "nmes_version": __version__, "written_by": "nmes",
             "layout": "docs/output-layout.md"}
 

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.simulate.common import (CalibrationTable, Transducer, values_to_counts, write_ads,
-                                      write_c1)
+from pipeline.io import write_ads, write_c1
+from pipeline.simulate.common import CalibrationTable, Transducer, values_to_counts
 
 ADS_HEADER = ("; ADS ASCII\n; subject: S01\n; session: isometric\n; trial: 1\n; rate_hz: 1000\n"
               "; adc_bits: 12\n; adc_range_v: -10 10\n; time0_s: 12.5\n"
@@ -95,11 +95,11 @@ def simulated_study(tmp_path_factory) -> Path:
 def simulated_processed(simulated_study, tmp_path_factory) -> Path:
     """``nmes run`` on the simulated study, once per test session: its processed/ folder."""
     from pipeline.runner import run_stages
-    from pipeline.stages import STAGES
+    from pipeline.stages import all_stages
     from pipeline.study import require_study
 
     out = tmp_path_factory.mktemp("sim-processed")
-    _, processed = run_stages(require_study(simulated_study), STAGES, out)
+    _, processed = run_stages(require_study(simulated_study), all_stages(), out)
     return processed
 
 

@@ -6,10 +6,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.biodex import stage as biodex
-from pipeline import inventory
+from pipeline import biodex
+from pipeline import read
 from pipeline.runner import run_stages
-from pipeline.simulate.common import CalibrationTable, values_to_counts, write_ads
+from pipeline.io import write_ads
+from pipeline.simulate.common import CalibrationTable, values_to_counts
 from pipeline.study import require_study
 from tests.conftest import ANGLE, CURRENT, TORQUE
 from tests.test_biodex import PULSE_S, contraction, staircase
@@ -56,7 +57,7 @@ def processed(tmp_path_factory):
     (root / "trials.csv").write_text(
         "subject,session,trial,file,file_c1,calibration,active,angle_deg,velocity_dps,muscle,"
         "onset_deg,offset_deg,reference_current_ma\n" + "\n".join(rows) + "\n")
-    _, out = run_stages(require_study(root), [inventory.STAGE, biodex.STAGE],
+    _, out = run_stages(require_study(root), [read.STAGE, biodex.STAGE],
                         tmp_path_factory.mktemp("edge-out"))
     return out
 

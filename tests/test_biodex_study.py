@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline.validate import match_contractions
+from pipeline.validation.biodex import match_contractions
 
 KEYS = ["subject", "session", "trial"]
 

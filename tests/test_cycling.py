@@ -16,8 +16,8 @@ from scipy import signal as sps
 
 from pipeline.cycling import sync
 from pipeline.cycling.pedal import fill_potentiometer_gap
-from pipeline.cycling.stage import (analyse_trial, last_revolution_mask, load_trial, merge_signals,
-                                    passive_profile,
+from pipeline.cycling.stage import (PassiveChoice, analyse_trial, last_revolution_mask,
+                                    merge_trial, passive_profile, start_trial,
                                     synchronise_session)
 from pipeline.io.calibration import ChannelFit
 from pipeline.io.recording import Recording
@@ -227,29 +227,53 @@ def _process(spec, seed=1, edit=None, settings=None):
     recs = _recordings(res, spec)
     if edit is not None:
         edit(recs["main"].data)
-    tr = load_trial(_row(spec, spec.muscle is not None), recs, settings)
+    tr = start_trial(_row(spec, spec.muscle is not None), recs, settings.cycling)
     return res, tr, settings
 
 
+def _synchronise(trials, settings):
+    cs = settings.cycling
+    return synchronise_session(trials, drift_fit=cs.drift_fit, session_clock=cs.session_clock,
+                               min_drift_trials=cs.min_drift_trials,
+                               max_sync_residual_ms=settings.qa.max_sync_residual_ms)[0]
+
+
 def _finish(tr, settings):
-    synchronise_session([tr], settings)
-    merge_signals(tr, settings, 0.145)
-    return tr
+    [tr] = _synchronise([tr], settings)
+    return merge_trial(tr, settings, 0.145)
+
+
+def _passive(tr, settings, mask=None):
+    return passive_profile(tr.signals, bin_deg=settings.cycling.profile_bin_deg,
+                           stimulated_side=settings.cycling.stimulated_side, mask=mask)
+
+
+def _last_revolution(tr, settings):
+    return last_revolution_mask(tr.signals, passive_settle_s=settings.cycling.passive_settle_s)
+
+
+def _analyse(tr, settings, passive, source, method, crank_m):
+    cs = settings.cycling
+    return analyse_trial(tr.row, tr.loaded.c1, tr.signals, PassiveChoice(passive, method, source),
+                         crank_m=crank_m, stimulated_side=cs.stimulated_side,
+                         power_revolutions=cs.power_revolutions,
+                         profile_bin_deg=cs.profile_bin_deg, pulse_rate_hz=cs.pulse_rate_hz)
 
 
 def _offset_error_ms(res, tr):
-    t1 = sync.c2_to_c1(tr.t2[0], tr.chosen.offset_s, tr.drift, tr.chosen.t_ref_s)
-    return (tr.t2[0] - t1 - res.truth["c2_minus_c1_s"]) * 1e3
+    t2, a = tr.loaded.time_s, tr.sync.alignment
+    t1 = sync.c2_to_c1(t2[0], a.offset_s, tr.sync.drift, a.t_ref_s)
+    return (t2[0] - t1 - res.truth["c2_minus_c1_s"]) * 1e3
 
 
 def test_missing_switch_edge():
     spec = simc.default_trial_spec(drop_switch_edges=(3,))
     res, tr, st = _process(spec)
-    assert tr.ok and tr.resolution == "stimulation"
-    _finish(tr, st)
-    gaps = np.diff(tr.edges)
+    assert tr.ok and tr.alignments.by_stim is not None       # resolved by the stimulation flag
+    tr = _finish(tr, st)
+    gaps = np.diff(tr.alignments.edges_s)
     assert gaps.max() > 1.8 * np.median(gaps)          # one revolution has no edge
-    assert tr.chosen.n_pairs <= tr.crossings_usable.sum() - 1
+    assert tr.sync.alignment.n_pairs <= tr.alignments.crossing_usable.sum() - 1
     assert abs(_offset_error_ms(res, tr)) < 1.0
 
 
@@ -264,24 +288,24 @@ def test_spurious_switch_edge():
         data["switch"] = v
     res, tr, st = _process(spec, edit=glitch)
     assert tr.ok
-    _finish(tr, st)
+    tr = _finish(tr, st)
     assert abs(_offset_error_ms(res, tr)) < 1.0
-    assert tr.chosen.max_ms < 3.0    # the glitch is not paired
+    assert tr.sync.alignment.max_ms < 3.0    # the glitch is not paired
 
 
 def test_computer1_stall_of_200_ms():
     spec = simc.default_trial_spec(stall_at_c1_s=1005.0, stall_ms=200.0)
     res, tr, st = _process(spec)
     assert res.truth["n_stalls"] == 1
-    assert tr.ok and tr.c1.n_stalls == 1 and tr.c1.max_gap_ms >= 200.0
-    _finish(tr, st)
+    assert tr.ok and tr.loaded.c1.n_stalls == 1 and tr.loaded.c1.max_gap_ms >= 200.0
+    tr = _finish(tr, st)
     assert abs(_offset_error_ms(res, tr)) < 1.0
-    crank = tr.arrays["crank_deg"]
+    crank = tr.signals.crank_deg
     true = simc.true_crank_angle_deg({**res.truth}, res.arrays["t_c1_s"])
     err = crank - true
     ok = np.isfinite(err)
     assert np.sqrt(np.mean(err[ok] ** 2)) < 0.5
-    assert tr.arrays["in_stall"].sum() >= 45        # 200 ms of Computer 2 samples flagged
+    assert tr.signals.in_stall.sum() >= 45        # 200 ms of Computer 2 samples flagged
 
 
 def test_trial_with_no_switch_edges_is_a_clear_error():
@@ -301,19 +325,19 @@ def test_hum_on_the_pedal_channels_is_removed():
     out = {}
     for name, spec in (("clean", base), ("hum", hum)):
         res, tr, st = _process(spec, seed=4)
-        _finish(tr, st)
-        p = tr.arrays["pedal_abs_r_deg"]
+        tr = _finish(tr, st)
+        p = tr.signals.right.pedal_abs_deg
         true = res.arrays["pedal_abs_r"]
         ok = np.isfinite(p)
         out[name] = (tr, float(np.sqrt(np.mean(((p - true + 180) % 360 - 180)[ok] ** 2))), res)
     tr_h, err_h, res_h = out["hum"]
-    assert tr_h.out["hum_shear_r_n"] > 1.0       # 0.03 V × 80 N/V ≈ 2.4 N before the notch
-    assert tr_h.out["pedal_hum_r_deg"] > 0.5       # 0.03 V × ~39°/V ≈ 1.2°
+    assert tr_h.signals.filters["shear_r"].hum_n > 1.0   # 0.03 V × 80 N/V ≈ 2.4 N before the notch
+    assert tr_h.signals.right.pedal.hum_deg > 0.5       # 0.03 V × ~39°/V ≈ 1.2°
     assert err_h < 0.5                             # absolute pedal angle after the notch
     # forces after the notch and 10 Hz filter match the noise-free ones as well as without hum
     for name in ("clean", "hum"):
         tr, _, res = out[name]
-        fx = tr.arrays["fx_r_n"]
+        fx = tr.signals.right.fx_n
         ok = np.isfinite(fx)
         rms = np.sqrt(np.mean((fx - res.arrays["fx_r"])[ok][50:-50] ** 2))
         assert rms < 3.0, name
@@ -323,21 +347,19 @@ def test_passive_trial_gives_zero_net_power_and_active_power_matches_truth():
     st = Settings()
     res_p, tr_p, _ = _process(simc.default_trial_spec(muscle=None, trial=1), seed=7)
     res_a, tr_a, _ = _process(simc.default_trial_spec(trial=2), seed=8)
-    synchronise_session([tr_p, tr_a], st)
-    for tr in (tr_p, tr_a):
-        merge_signals(tr, st, 0.145)
-    prof = passive_profile(tr_p, st)
-    analyse_trial(tr_p, st, prof, "1", "trial", 0.145)
-    analyse_trial(tr_a, st, prof, "1", "trial", 0.145)
-    assert abs(tr_p.out["mean_power_w"]) < 0.1
+    tr_p, tr_a = (merge_trial(tr, st, 0.145) for tr in _synchronise([tr_p, tr_a], st))
+    prof = _passive(tr_p, st)
+    out_p = _analyse(tr_p, st, prof, "1", "trial", 0.145)
+    out_a = _analyse(tr_a, st, prof, "1", "trial", 0.145)
+    assert abs(out_p.power.mean_power_w) < 0.1
     truth = res_a.truth["mean_power_w"]
     # A whole passive trial subtracted: ≈0.1 W of measurement noise in the mean power (the noise-free
     # test below shows the computation itself is within 0.5 %).
-    assert tr_a.out["mean_power_w"] == pytest.approx(truth, abs=0.1)
+    assert out_a.power.mean_power_w == pytest.approx(truth, abs=0.1)
     # the quadriceps in its firing window propels the crank
-    assert truth > 0 and tr_a.out["mean_power_w"] > 0
-    on_err = (tr_a.out["stim_on_deg"] - res_a.truth["stim_on_true_deg"] + 180) % 360 - 180
-    assert abs(on_err) <= tr_a.out["pulse_uncertainty_deg"]
+    assert truth > 0 and out_a.power.mean_power_w > 0
+    on_err = (out_a.angles.stim_on_deg - res_a.truth["stim_on_true_deg"] + 180) % 360 - 180
+    assert abs(on_err) <= out_a.speed.pulse_uncertainty_deg
 
 
 @pytest.mark.parametrize("muscle, onset, offset", [("quadriceps", 300.0, 20.0),
@@ -356,19 +378,17 @@ def test_noise_free_power_matches_truth_with_either_passive_method(muscle, onset
     res_a, tr_a, _ = _process(simc.default_trial_spec(muscle=muscle, onset_deg=onset,
                                                       offset_deg=offset, trial=2, **quiet),
                               seed=8)
-    synchronise_session([tr_p, tr_a], st)
-    for tr in (tr_p, tr_a):
-        merge_signals(tr, st, 0.145)
+    tr_p, tr_a = (merge_trial(tr, st, 0.145) for tr in _synchronise([tr_p, tr_a], st))
     truth = res_a.truth["mean_power_w"]
-    for method, passive in (("trial", passive_profile(tr_p, st)),
+    for method, passive in (("trial", _passive(tr_p, st)),
                             ("last_revolution",
-                             passive_profile(tr_a, st, last_revolution_mask(tr_a, st)))):
-        analyse_trial(tr_a, st, passive, "1", method, 0.145)
+                             _passive(tr_a, st, _last_revolution(tr_a, st)))):
+        out_a = _analyse(tr_a, st, passive, "1", method, 0.145)
         # "trial": measured ≤ 0.1 %. "last_revolution": the muscle's force is still decaying in
         # the 12 s protocol's last revolution (0.5–1.2 s after the last pulse), and the method
         # takes that as passive: measured up to 0.62 % (weak hamstrings, 0.95 W).
         limit = 0.005 if method == "trial" else 0.01
-        assert tr_a.out["mean_power_w"] == pytest.approx(truth, rel=limit), method
+        assert out_a.power.mean_power_w == pytest.approx(truth, rel=limit), method
 
 
 def test_mean_power_standard_error_matches_the_scatter_over_noise_draws():
@@ -380,15 +400,13 @@ def test_mean_power_standard_error_matches_the_scatter_over_noise_draws():
     for k in range(12):
         res_p, tr_p, _ = _process(simc.default_trial_spec(muscle=None, trial=1), seed=100 + k)
         res_a, tr_a, _ = _process(simc.default_trial_spec(trial=2), seed=200 + k)
-        synchronise_session([tr_p, tr_a], st)
-        for tr in (tr_p, tr_a):
-            merge_signals(tr, st, 0.145)
-        for method, passive in (("trial", passive_profile(tr_p, st)),
+        tr_p, tr_a = (merge_trial(tr, st, 0.145) for tr in _synchronise([tr_p, tr_a], st))
+        for method, passive in (("trial", _passive(tr_p, st)),
                                 ("last_revolution",
-                                 passive_profile(tr_a, st, last_revolution_mask(tr_a, st)))):
-            analyse_trial(tr_a, st, passive, "1", method, 0.145)
-            powers[method].append(tr_a.out["mean_power_w"] - res_a.truth["mean_power_w"])
-            ses[method].append(tr_a.out["mean_power_se_w"])
+                                 _passive(tr_a, st, _last_revolution(tr_a, st)))):
+            out_a = _analyse(tr_a, st, passive, "1", method, 0.145)
+            powers[method].append(out_a.power.mean_power_w - res_a.truth["mean_power_w"])
+            ses[method].append(out_a.power.mean_power_se_w)
     for method in powers:
         sd = np.std(powers[method], ddof=1)
         ratio = np.median(ses[method]) / sd

@@ -8,14 +8,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pipeline import inventory
-from pipeline.cycling import stage as cycling
+from pipeline import read
+from pipeline import cycling
 from pipeline.cycling.report import cycling_section
-from pipeline.cycling.validate import validate_cycling
-from pipeline.io import read_ads
+from pipeline.validation.cycling import validate_cycling
+from pipeline.io import read_ads, write_ads
 from pipeline.report import Tables
 from pipeline.runner import run_stages
-from pipeline.simulate.common import write_ads
 from pipeline.study import require_study
 
 KEYS = ["subject", "session", "trial"]
@@ -33,7 +32,7 @@ def cyc_study(tmp_path_factory):
 @pytest.fixture(scope="session")
 def cyc_processed(cyc_study, tmp_path_factory):
     out = tmp_path_factory.mktemp("cyc-processed")
-    ctx, processed = run_stages(require_study(cyc_study), [inventory.STAGE, cycling.STAGE], out)
+    ctx, processed = run_stages(require_study(cyc_study), [read.STAGE, cycling.STAGE], out)
     return ctx, processed
 
 
@@ -138,7 +137,7 @@ def test_trial_without_switch_edges_fails_alone(cyc_study, tmp_path):
     header = {k: v for k, v in rec.meta.items() if k in ("subject", "session", "trial",
                                                          "rate_hz", "time0_s")}
     write_ads(path, header, rec.channels, counts, compress=True)
-    ctx, processed = run_stages(require_study(study), [inventory.STAGE, cycling.STAGE],
+    ctx, processed = run_stages(require_study(study), [read.STAGE, cycling.STAGE],
                                 tmp_path / "p")
     tid = f"S01/cycling2/{victim['trial']}"
     assert list(ctx.failed_trials) == [tid]

@@ -1,10 +1,10 @@
-"""The simulator's torque generator backed by the muscle model (pipeline.simulate.model_torque)."""
+"""The simulator's Biodex torque generator backed by the muscle model (biodex/model_torque.py)."""
 
 import numpy as np
 import pytest
 
 from pipeline.simulate import biodex as B, make_subjects
-from pipeline.simulate.model_torque import model_torque_nm, subject_quadriceps
+from pipeline.simulate.biodex.model_torque import model_torque_nm, subject_quadriceps
 
 
 @pytest.fixture(scope="module")

@@ -101,7 +101,7 @@ def test_stage_crank_torque_agreement(staged):
 
 def test_stage_tables_declared_and_interaction_present(staged):
     _, _, out = staged
-    assert set(out) - {"qa"} == set(S.STAGE.provides)
+    assert set(out) - {"qa"} == set(S.PROVIDES)
     steps = out["model_interaction"]
     assert list(steps["step"]) == ["delp", "delp_hill", "sarcomere", "sarcomere_arm",
                                    "sarcomere_arm_pm", "sarcomere_arm_hill"]

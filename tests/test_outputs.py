@@ -63,9 +63,9 @@ def assert_one_line_error(result, *fragments):
 
 @pytest.fixture
 def read_stage_only(monkeypatch):
-    from pipeline import inventory
+    from pipeline import read
 
-    monkeypatch.setattr("pipeline.stages.STAGES", [inventory.STAGE])
+    monkeypatch.setattr("pipeline.cli.all_stages", lambda: [read.STAGE])
 
 
 @pytest.fixture
@@ -284,9 +284,9 @@ def test_second_run_replaces_the_first(tiny_study, tmp_path, read_stage_only):
 
 @pytest.mark.parametrize("where", ["stage", "swap"])
 def test_interrupted_run_keeps_the_previous_outputs(tiny_study, tmp_path, monkeypatch, where):
-    from pipeline import inventory, runner
+    from pipeline import read, registry, runner
 
-    monkeypatch.setattr("pipeline.stages.STAGES", [inventory.STAGE])
+    monkeypatch.setattr("pipeline.cli.all_stages", lambda: [read.STAGE])
     assert run_cli(["run", tiny_study, "--quiet"], cwd=tmp_path).exit_code == 0
     before = tree_digest(tmp_path / "processed")
     _drop_last_trial(tiny_study)                   # the next run would write different tables
@@ -295,8 +295,8 @@ def test_interrupted_run_keeps_the_previous_outputs(tiny_study, tmp_path, monkey
         def interrupted(ctx):
             raise KeyboardInterrupt
 
-        monkeypatch.setattr("pipeline.stages.STAGES",
-                            [runner.Stage("read", (), inventory.STAGE.provides, interrupted)])
+        monkeypatch.setattr("pipeline.cli.all_stages", lambda: [
+            registry.Stage("read", interrupted, provides=read.STAGE.provides)])
     else:                                          # between the two renames of the swap
         replace_folder = runner._replace_folder
 
@@ -323,20 +323,20 @@ def test_interrupted_run_keeps_the_previous_outputs(tiny_study, tmp_path, monkey
 
 def test_file_saved_into_the_folder_during_a_run_is_not_lost(tiny_study, tmp_path, monkeypatch):
     """The check is repeated at the swap: a file added while the run was working is refused."""
-    from pipeline import inventory, runner
+    from pipeline import read, registry, runner
 
-    monkeypatch.setattr("pipeline.stages.STAGES", [inventory.STAGE])
+    monkeypatch.setattr("pipeline.cli.all_stages", lambda: [read.STAGE])
     assert run_cli(["run", tiny_study, "--quiet"], cwd=tmp_path).exit_code == 0
     folder = tmp_path / "processed" / "tiny"
     before = tree_digest(folder)
 
     def read_then_user_saves_a_file(ctx):
-        produced = inventory.STAGE.run(ctx)
+        produced = read.STAGE.run(ctx)
         (folder / "draft.docx").write_bytes(FOREIGN)
         return produced
 
-    monkeypatch.setattr("pipeline.stages.STAGES", [runner.Stage(
-        "read", (), inventory.STAGE.provides, read_then_user_saves_a_file)])
+    monkeypatch.setattr("pipeline.cli.all_stages", lambda: [registry.Stage(
+        "read", read_then_user_saves_a_file, provides=read.STAGE.provides)])
     result = run_cli(["run", tiny_study, "--quiet"], cwd=tmp_path)
     assert_one_line_error(result, "draft.docx")
     assert tree_digest(folder) == {**before, "draft.docx": hashlib.sha256(FOREIGN).hexdigest()}

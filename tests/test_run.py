@@ -206,15 +206,15 @@ def test_unknown_session_is_a_warning(tiny_study, tmp_path):
 
 
 def test_stage_bug_is_contained_and_exit_3(tiny_study, tmp_path, monkeypatch):
-    from pipeline.biodex import stage as biodex
+    from dataclasses import replace
+
+    from pipeline.stages import all_stages
 
     def broken(ctx):
         raise ZeroDivisionError("simulated bug")
 
-    monkeypatch.setattr("pipeline.stages.STAGES", [
-        s if s.name != "biodex" else biodex.STAGE.__class__(
-            name="biodex", requires=biodex.STAGE.requires, provides=biodex.STAGE.provides,
-            run=broken) for s in __import__("pipeline.stages", fromlist=["STAGES"]).STAGES])
+    stages = [s if s.name != "biodex" else replace(s, run=broken) for s in all_stages()]
+    monkeypatch.setattr("pipeline.cli.all_stages", lambda: stages)
     result = run_cli(["run", str(tiny_study), "--quiet"], tmp_path)
     assert result.exit_code == 3
     assert "stage biodex failed with ZeroDivisionError: simulated bug" in result.stderr
@@ -253,7 +253,7 @@ def test_a_cut_short_cycling_file_is_flagged(tiny_study, tmp_path):
 
 
 def test_duration_check_against_like_trials():
-    from pipeline.qa import duration_checks
+    from pipeline.read.checks import duration_checks
     from pipeline.study import Settings
 
     def row(trial, duration, active=1, angle=60.0, session="isometric", subject="S01"):

@@ -1,4 +1,4 @@
-"""The Biodex part of the study simulator (pipeline/simulate/biodex.py).
+"""The Biodex part of the study simulator (pipeline/simulate/biodex/).
 
 Values asserted here come from hand calculation or from the generative parameters (seed 003
 §4.3, seed 000), never from the simulator's own output.
@@ -105,7 +105,7 @@ def test_compressed_files_hold_the_same_text(tmp_path, study, monkeypatch):
     def first_trials(*args):
         return {k: v[:1] for k, v in full_plan(*args).items()}
 
-    monkeypatch.setattr(bd, "plan_subject", first_trials)
+    monkeypatch.setattr(bd.subject, "plan_subject", first_trials)
     spec = make_subjects(1, SEED)[0]
     runs = []
     for name in ("a", "b"):
@@ -128,7 +128,7 @@ def test_noise_scale_changes_only_the_white_noise(tmp_path, monkeypatch):
     """``noise_scale=0``: the same draws, so the truth is identical but for the noise SDs it
     reports, and the counts differ by about the day's white noise (torque 0.08–0.12 N·m)."""
     full_plan = bd.plan_subject
-    monkeypatch.setattr(bd, "plan_subject",
+    monkeypatch.setattr(bd.subject, "plan_subject",
                         lambda *a: {k: v[:2] for k, v in full_plan(*a).items()})
     spec = make_subjects(1, SEED)[0]
     runs = {}

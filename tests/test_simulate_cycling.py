@@ -1,4 +1,4 @@
-"""Tests of the FES-cycling simulator (pipeline/simulate/cycling.py).
+"""Tests of the FES-cycling simulator (pipeline/simulate/cycling/).
 
 Values asserted are known independently of the code under test: hand-derived mechanics
 (virtual work, moments about the knee, conservative gravity), the generative parameters in the
@@ -525,7 +525,7 @@ def test_hill_generator_is_the_bundled_cycling_model(muscle, angles):
 
     g = c.default_trial_spec().geometry
     m = c.default_trial_spec(muscle=muscle).muscle
-    m1 = dataclasses.replace(m, strength_nm=c._hill_group(muscle)[3])
+    m1 = dataclasses.replace(m, strength_nm=c.hill._hill_group(muscle)[3])
     ours = c.hill_steady_state_profile(g, m1, *angles, n_per_rev=180)
     p = default_cycling()
     act = ActivationParams(m.delay_on_s, m.tau_rise_s, m.delay_off_s, m.tau_fall_s, a_min=c.HILL_A_MIN)

@@ -46,8 +46,8 @@ def simulate_sessions(n: int, seed: int = 11):
         rng = np.random.default_rng([seed, i])
         geom = sc.feasible_hip(sc.LegGeometry(spec.thigh_length_m, spec.shank_length_m,
                                               spec.crank_length_m, spec.hip_x_m, spec.hip_y_m))
-        mp = sc._subject_muscles(rng, geom)["quadriceps"]
-        passive = sc._passive(rng, spec, geom)
+        mp = sc.subject._subject_muscles(rng, geom)["quadriceps"]
+        passive = sc.subject._passive(rng, spec, geom)
         _, arc_b = sc.positive_arc(geom, mp, passive, GENERATOR)
         off0 = float(sc.round5(arc_b - 15.0))
         first = sc.best_onset_deg(geom, mp, passive, off0 + lag, model=GENERATOR)

@@ -181,8 +181,8 @@ SEED = 11
 def nosweep(tmp_path_factory):
     """A simulated study (3 subjects, small) whose trials.csv lost its ``sweep`` column and one
     junction trial's Computer 2 file, processed by the cycling stage."""
-    from pipeline import inventory
-    from pipeline.cycling import stage as cycling
+    from pipeline import read
+    from pipeline import cycling
     from pipeline.runner import run_stages
     from pipeline.simulate import simulate_study
     from pipeline.study import require_study
@@ -207,7 +207,7 @@ def nosweep(tmp_path_factory):
             break
     assert victim is not None, "the simulated study has no junction to remove"
     (study / victim["file"]).unlink()
-    ctx, processed = run_stages(require_study(study), [inventory.STAGE, cycling.STAGE],
+    ctx, processed = run_stages(require_study(study), [read.STAGE, cycling.STAGE],
                                 base / "processed")
     trials = pd.read_parquet(processed / "cycling_trials.parquet")
     qa = pd.read_parquet(processed / "qa.parquet")

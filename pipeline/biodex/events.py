@@ -14,7 +14,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from ..signal import merge_runs, runs
+from ..signal import merge_runs, runs, sample_rate_hz
+
+__all__ = ["EVENT_COLUMNS", "stimulation_events"]
 
 EVENT_COLUMNS = ["contraction", "stim_on_idx", "stim_off_idx", "release_idx", "stim_on_s",
                  "stim_off_s", "current_ma", "n_pulses", "stim_never_stops"]
@@ -32,7 +34,7 @@ def stimulation_events(time_s: np.ndarray, current_ma: np.ndarray, threshold_ma:
     """
     t = np.asarray(time_s, dtype=float)
     i = np.asarray(current_ma, dtype=float)
-    rate = 1.0 / np.median(np.diff(t)) if t.size > 1 else 1.0
+    rate = sample_rate_hz(t) if t.size > 1 else 1.0
     starts, stops = runs(i > threshold_ma)
     starts, stops = merge_runs(starts, stops, max(1, int(round(min_gap_s * rate))))
     rises = np.flatnonzero(np.diff(i) > rise_ma) + 1  # index of the sample after the jump

@@ -12,7 +12,10 @@ from dataclasses import dataclass
 import numpy as np
 import statsmodels.api as sm
 
-from ..signal import butterworth_zero_lag, runs
+from ..signal import butterworth_zero_lag, runs, sample_rate_hz
+
+__all__ = ["ANGLE_CUTOFF_HZ", "WeightFit", "extension_velocity_dps", "fit_weight",
+           "movement_phases", "reference_samples"]
 
 #: Low-pass cut-off for the angle before it is differentiated (quantisation at 1 kHz would
 #: otherwise give ±100 °/s steps); knee motion on the Biodex has no content near it.
@@ -22,7 +25,7 @@ ANGLE_CUTOFF_HZ = 10.0
 def extension_velocity_dps(time_s: np.ndarray, knee_deg: np.ndarray) -> np.ndarray:
     """Knee extension velocity (°/s, positive while the flexion angle decreases)."""
     t = np.asarray(time_s, dtype=float)
-    rate = 1.0 / np.median(np.diff(t))
+    rate = sample_rate_hz(t)
     cutoff = min(ANGLE_CUTOFF_HZ, 0.4 * rate)
     smooth = butterworth_zero_lag(np.asarray(knee_deg, dtype=float), rate, cutoff)
     return -np.gradient(smooth, t)
@@ -32,7 +35,7 @@ def movement_phases(ext_velocity_dps: np.ndarray, nominal_dps: float, time_s: np
                     min_duration_s: float = 0.05) -> list[tuple[int, int, str]]:
     """(start, stop, "extension"|"flexion") runs where the knee moves at over half ``nominal``."""
     t = np.asarray(time_s, dtype=float)
-    rate = 1.0 / np.median(np.diff(t))
+    rate = sample_rate_hz(t)
     level = 0.5 * abs(nominal_dps)
     phases = []
     for direction, mask in (("extension", ext_velocity_dps > level),

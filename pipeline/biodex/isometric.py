@@ -27,7 +27,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..signal import sample_rate_hz
 from ..study import BiodexSettings
+
+__all__ = ["TIMING_COLUMNS", "timing_parameters"]
 
 TIMING_COLUMNS = [
     "torque_rest_nm", "rest_samples", "time_torque_on_s", "active_torque_nm", "time_up50_s",
@@ -49,7 +52,7 @@ def timing_parameters(time_s: np.ndarray, net_torque_nm: np.ndarray, on: int, of
     y = np.asarray(net_torque_nm, dtype=float)
     t = np.asarray(time_s, dtype=float)
     n = y.size
-    rate = 1.0 / np.median(np.diff(t))
+    rate = sample_rate_hz(t)
     out = dict.fromkeys(TIMING_COLUMNS, np.nan)
     flags: list[str] = []
     threshold = settings.torque_onset_threshold_nm

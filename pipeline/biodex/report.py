@@ -12,7 +12,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from ..report import Tables, figure_html, table_html
+from ..render import Tables, figure_html, table_html
+
+__all__ = ["EVENT_STYLE", "TIMING_SUMMARY", "biodex_section", "plot_trace"]
 
 EVENT_STYLE = [  # column, label, colour
     ("stim_on_s", "stim on", "#2ca02c"), ("time_torque_on_s", "torque on", "#1f77b4"),

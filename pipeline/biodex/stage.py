@@ -25,15 +25,20 @@ import numpy as np
 import pandas as pd
 
 from ..io import RawFormatError
-from ..runner import Context, Stage, carry_trial_columns, qa_rows
-from ..signal import butterworth_zero_lag, despike, mains_amplitude, remove_mains, typical_step
+from ..qa import TRIAL_KEYS, check, qa_rows, where, where_study
+from ..runner import Context, carry_trial_columns
+from ..signal import despike, hum_amplitude, remove_mains, typical_step
 from ..study import BIODEX_SESSIONS, BiodexSettings
 from .events import stimulation_events
 from .isokinetic import (WeightFit, extension_velocity_dps, fit_weight, movement_phases,
                          reference_samples)
 from .isometric import TIMING_COLUMNS, timing_parameters
 
-TRIAL_KEYS = ["trial_id", "subject", "session", "trial"]
+__all__ = ["SPIKE_GUARD_S", "STAGE_TABLES", "WEIGHT_FIT_VELOCITY_DPS", "PreparedTrial",
+           "analyse_subject", "current_qa", "inspect_trial", "isokinetic_contractions",
+           "isometric_contractions", "isometric_weights", "passive_reference", "prepare_trial",
+           "run", "weight_for"]
+
 #: torque samples this close to a stimulation on/off are not despiked (s): the rise and fall
 #: measured there can be faster than a noise-free recording's sample-to-sample steps
 SPIKE_GUARD_S = 0.3
@@ -62,10 +67,6 @@ class PreparedTrial:
         return bool(np.isfinite(v) and v > 0)
 
 
-def _where(row: pd.Series) -> dict:
-    return {k: row[k] for k in TRIAL_KEYS} | {"stage": "biodex"}
-
-
 def prepare_trial(row: pd.Series, recording, settings: BiodexSettings, mains_hz: float,
                   spike_threshold_mad: float = 10.0) -> PreparedTrial:
     """Signals of one trial ready for analysis: hum removed from torque and angle if present,
@@ -81,8 +82,7 @@ def prepare_trial(row: pd.Series, recording, settings: BiodexSettings, mains_hz:
     torque = rec.data["torque"].to_numpy()
     angle = rec.data["angle"].to_numpy()
     # Hum is measured on what a 10 Hz low-pass leaves, so contractions do not count as hum.
-    hum = mains_amplitude(torque - butterworth_zero_lag(torque, fs, min(10.0, 0.4 * fs)), fs,
-                          mains_hz)
+    hum = hum_amplitude(torque, fs, mains_hz)
     qa = []
     step = rec.resolution("torque")    # one A/D count: the scale's floor, also after a notch
     if not np.isfinite(step):
@@ -90,11 +90,9 @@ def prepare_trial(row: pd.Series, recording, settings: BiodexSettings, mains_hz:
     if hum > settings.hum_threshold_nm:
         torque = remove_mains(torque, fs, mains_hz)
         angle = remove_mains(angle, fs, mains_hz)
-        qa.append(_where(row) | {
-            "check": "mains_hum", "status": "warn", "value": hum,
-            "limit": settings.hum_threshold_nm,
-            "message": f"{mains_hz:g} Hz hum of {hum:.2f} N·m on torque, removed by a notch "
-                       "filter before analysis"})
+        qa.append(check(where(row, "biodex"), "mains_hum", "warn", hum, settings.hum_threshold_nm,
+                        f"{mains_hz:g} Hz hum of {hum:.2f} N·m on torque, removed by a notch "
+                        "filter before analysis"))
     current = rec.data["current"].to_numpy()
     events = stimulation_events(t, current, settings.current_threshold_ma,
                                 settings.current_rise_ma)
@@ -105,9 +103,8 @@ def prepare_trial(row: pd.Series, recording, settings: BiodexSettings, mains_hz:
         near |= np.abs(t - edge) <= SPIKE_GUARD_S
     torque, n_spikes = despike(torque, spike_threshold_mad, min_scale=step, protect=near)
     if n_spikes:
-        qa.append(_where(row) | {
-            "check": "spikes_torque", "status": "warn", "value": float(n_spikes), "limit": 0.0,
-            "message": f"{n_spikes} spike sample(s) on torque replaced by interpolation"})
+        qa.append(check(where(row, "biodex"), "spikes_torque", "warn", float(n_spikes), 0.0,
+                        f"{n_spikes} spike sample(s) on torque replaced by interpolation"))
     prepared = PreparedTrial(row, t, torque, angle, current, fs, hum, events,
                              torque_spikes=n_spikes, qa=qa)
     if prepared.isokinetic:
@@ -275,7 +272,7 @@ def _weight_fit(subject_trials: list[PreparedTrial], settings: BiodexSettings, q
         fit = fit_weight(p.knee_deg, p.torque_nm, moving, settings.weight_fit_range_deg)
         return replace(fit, trial_id=p.row["trial_id"])
     except ValueError as exc:
-        qa.append(_where(p.row) | {"check": "weight_fit", "status": "fail", "message": str(exc)})
+        qa.append(check(where(p.row, "biodex"), "weight_fit", "fail", message=str(exc)))
         return None
 
 
@@ -336,8 +333,7 @@ def run(ctx: Context) -> dict[str, pd.DataFrame]:
                                               study.settings.filter.spike_threshold_mad))
             except RawFormatError as exc:
                 ctx.report_failure(row["trial_id"], str(exc))
-                qa.append(_where(row) | {"check": "read", "status": "fail",
-                                         "message": str(exc)})
+                qa.append(check(where(row, "biodex"), "read", "fail", message=str(exc)))
         for p in prepared:
             qa += p.qa
         rows, passive_ref, fit = analyse_subject(prepared, settings, qa)
@@ -351,10 +347,9 @@ def run(ctx: Context) -> dict[str, pd.DataFrame]:
             trial_rows.append(_trial_row(p, own))
             if p.row["active"] == 0 or not len(p.events):
                 if p.row["active"] == 1:
-                    qa.append(_where(p.row) | {
-                        "check": "stimulation", "status": "fail",
-                        "message": f"no stimulation found (no current above "
-                                   f"{settings.current_threshold_ma:g} mA) in an active trial"})
+                    qa.append(check(where(p.row, "biodex"), "stimulation", "fail", message=(
+                        f"no stimulation found (no current above "
+                        f"{settings.current_threshold_ma:g} mA) in an active trial")))
                 continue
             if trace is None and not p.isokinetic and p.row["session"] == "isometric":
                 trace = _trace(p, own)
@@ -391,12 +386,12 @@ def _weight_calibration(weights: pd.DataFrame, ctx: Context, qa: list) -> pd.Dat
     weights["calibration_ok"] = r2 >= floor
     for _, w in weights[r2 < floor].iterrows():
         session = w["fit_trial_id"].split("/")[1]
-        qa.append({"trial_id": w["fit_trial_id"], "subject": w["subject"], "session": session,
-                   "trial": int(w["fit_trial_id"].split("/")[2]), "stage": "biodex", "check": "weight_fit_calibration",
-                   "status": "warn", "value": w["calibration_r2_torque"], "limit": floor,
-                   "message": f"the weight fit of {w['subject']} comes from a session whose "
-                              f"torque calibration R² ({w['calibration_r2_torque']:.5f}) is "
-                              f"below {floor}: its a and b are as good as that calibration"})
+        fit_trial = {"trial_id": w["fit_trial_id"], "subject": w["subject"], "session": session,
+                     "trial": int(w["fit_trial_id"].split("/")[2]), "stage": "biodex"}
+        qa.append(check(fit_trial, "weight_fit_calibration", "warn", w["calibration_r2_torque"],
+                        floor, f"the weight fit of {w['subject']} comes from a session whose "
+                               f"torque calibration R² ({w['calibration_r2_torque']:.5f}) is "
+                               f"below {floor}: its a and b are as good as that calibration"))
     return weights
 
 
@@ -439,20 +434,15 @@ def _include(contractions: pd.DataFrame, trials: pd.DataFrame, limit: float):
         lambda d: f"current deviates {d:+.1f} % from the reference (limit {limit:g} %)")
     trials["included"] = active & ~dev & trials["current_ma"].notna()
     for _, t in trials[active & trials["current_ma"].notna()].iterrows():
-        qa.append({k: t[k] for k in TRIAL_KEYS} | {
-            "stage": "biodex", "check": "current_deviation",
-            "status": "fail" if t["current_excluded"] else "pass",
-            "value": t["current_deviation_pct"], "limit": limit,
-            "message": t["exclusion_reason"]})
+        qa.append(check(where(t, "biodex"), "current_deviation",
+                        "fail" if t["current_excluded"] else "pass", t["current_deviation_pct"],
+                        limit, t["exclusion_reason"]))
     measured = trials.loc[active & trials["current_ma"].notna(), "current_deviation_pct"]
     if len(measured):
         mean_abs = float(measured.abs().mean())
-        qa.append({"trial_id": "", "subject": "", "session": "", "trial": pd.NA,
-                   "stage": "biodex", "check": "current_deviation_mean_abs", "status": "pass",
-                   "value": mean_abs, "limit": limit,
-                   "message": f"mean absolute current deviation of {len(measured)} active "
-                              f"trials from their reference: {mean_abs:.2f} % (seed 000 §3 "
-                              "reports 1.4 %)"})
+        qa.append(check(where_study("biodex"), "current_deviation_mean_abs", "pass", mean_abs,
+                        limit, f"mean absolute current deviation of {len(measured)} active trials "
+                        f"from their reference: {mean_abs:.2f} % (seed 000 §3 reports 1.4 %)"))
     if contractions.empty:
         return contractions, trials, qa
     reason = contractions["trial_id"].map(trials.set_index("trial_id")["exclusion_reason"])
@@ -460,9 +450,8 @@ def _include(contractions: pd.DataFrame, trials: pd.DataFrame, limit: float):
     contractions["exclusion_reason"] = [r if r else o for r, o in zip(reason.fillna(""), own)]
     contractions["included"] = contractions["exclusion_reason"] == ""
     for _, c in contractions[own != ""].iterrows():
-        qa.append({k: c[k] for k in TRIAL_KEYS} | {
-            "stage": "biodex", "check": f"contraction_{int(c['contraction'])}",
-            "status": "fail", "message": c["contraction_flags"]})
+        qa.append(check(where(c, "biodex"), f"contraction_{int(c['contraction'])}", "fail",
+                        message=c["contraction_flags"]))
     return contractions, trials, qa
 
 
@@ -535,7 +524,6 @@ def _trace(p: PreparedTrial, own: pd.DataFrame) -> pd.DataFrame:
 
 STAGE_TABLES = ("biodex_contractions", "biodex_trials", "biodex_isokinetic", "biodex_weight",
                 "biodex_torque_angle", "biodex_fatigue", "biodex_trace")
-STAGE = Stage(name="biodex", requires=("inventory",), provides=STAGE_TABLES, run=run)
 
 
 def inspect_trial(ctx: Context, trial_id: str) -> tuple[pd.DataFrame, pd.DataFrame]:

@@ -11,10 +11,15 @@ from pathlib import Path
 
 import click
 import numpy as np
+from matplotlib.figure import Figure
 
 from ..runner import Context
 from ..signal import despike, remove_mains, residual_analysis
 from ..study import StudyError, is_cycling, require_study
+from .report import trace_figure
+from .stage import FORCE_CHANNELS, analyse_session, trial_trace
+
+__all__ = ["inspect", "residuals", "trial_figure_options"]
 
 
 def trial_figure_options(figure: str):
@@ -51,19 +56,14 @@ def _trial(study_dir: Path, trial_id: str):
 @trial_figure_options("residuals")
 def residuals(trial_id: str, study_dir: Path, out_path: Path | None):
     """Residual analysis (Winter 1990) of a cycling trial's four pedal-force channels."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from .stage import FORCE_CHANNELS
-
     study, row = _trial(study_dir, trial_id)
     ctx = Context(study=study)
     rec = ctx.recordings(row)["main"]
     fset = study.settings.filter
     fs = float(rec.rate_hz)
-    fig, axes = plt.subplots(2, 2, figsize=(9, 6))
+    # a Figure of its own (no pyplot): drawn and saved without a GUI backend or global state
+    fig = Figure(figsize=(9, 6))
+    axes = fig.subplots(2, 2)
     for ax, ch in zip(axes.ravel(), FORCE_CHANNELS):
         x, _ = despike(rec.data[ch].to_numpy(), fset.spike_threshold_mad)
         x = remove_mains(x, fs, fset.mains_hz)
@@ -89,23 +89,20 @@ def residuals(trial_id: str, study_dir: Path, out_path: Path | None):
 @trial_figure_options("inspect")
 def inspect(trial_id: str, study_dir: Path, out_path: Path | None):
     """Annotated figure of a cycling trial's merged signals (crank, switch, forces, torque)."""
-    from .report import trace_figure
-    from .stage import _trace, analyse_session
-
     study, row = _trial(study_dir, trial_id)
     ctx = Context(study=study)
     trials = study.valid_trials
     session = trials[(trials["subject"] == row["subject"]) & (trials["session"] == row["session"])]
     result = analyse_session(ctx, session)
-    tr = next(t for t in result.trials if t.row["trial_id"] == trial_id)
-    if not tr.ok:
-        raise click.ClickException(f"{trial_id}: {tr.error}")
-    o = tr.out
-    click.echo(f"{trial_id}: offset {tr.chosen.offset_s:.6f} s ({tr.resolution}, "
-               f"{tr.offset_source}), {tr.chosen.n_pairs} pairs, RMS {tr.chosen.rms_ms:.2f} ms; "
-               f"drift {tr.drift * 1e6:.1f} ppm; mean power {o.get('mean_power_w', np.nan):.2f} W "
-               f"({o.get('passive_method', '')}: {o.get('passive_source', '')})")
-    fig = trace_figure(_trace(tr), trial_id)
+    st = next(t for t in result.trials if t.row["trial_id"] == trial_id)
+    if not st.ok:
+        raise click.ClickException(f"{trial_id}: {st.error}")
+    a, s, passive = st.sync.alignment, st.sync, st.analysis.passive
+    click.echo(f"{trial_id}: offset {a.offset_s:.6f} s ({s.resolution}, "
+               f"{s.offset_source}), {a.n_pairs} pairs, RMS {a.rms_ms:.2f} ms; "
+               f"drift {s.drift * 1e6:.1f} ppm; mean power "
+               f"{st.analysis.power.mean_power_w:.2f} W ({passive.method}: {passive.source})")
+    fig = trace_figure(trial_trace(st), trial_id)
     out_path = out_path or Path(f"inspect_{trial_id.replace('/', '_')}.png")
     fig.savefig(out_path, dpi=100, metadata={"Software": None})
     click.echo(f"figure written to {out_path}", err=True)

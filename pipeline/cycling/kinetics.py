@@ -2,19 +2,42 @@
 
 Conventions (003 §4.4.4, Fig. 4.4.4.1 and its footnote 2): x forward, vertical force ``Fy``
 positive **downwards**, crank angle φ from TDC in the direction of rotation, absolute pedal angle
-positive when inclined forward. The left crank is at φ + 180°.
+positive when inclined forward. The left crank is at φ + 180°. The circular mean of the firing
+angles is :func:`pipeline.signal.circular_mean_deg`.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+__all__ = ["angle_bins", "angle_difference_deg", "binned_mean", "burst_angles", "crank_torque",
+           "pedal_forces", "per_revolution_means", "periodic_profile", "revolution_window",
+           "successive_difference_sd"]
+
 
 def pedal_forces(shear_n, normal_n, pedal_abs_deg):
-    """Horizontal and vertical (down-positive) pedal forces, Eq. 4.4.4.1–4.4.4.2::
+    """Horizontal and vertical (down-positive) pedal forces, Eq. 4.4.4.1–4.4.4.2.
+
+    ::
 
         Fx = −F_norm·sin(pedang) + F_shear·cos(pedang)
         Fy =  F_norm·cos(pedang) + F_shear·sin(pedang)
+
+    Parameters
+    ----------
+    shear_n : array_like
+        Shear force in the pedal's plane [N].
+    normal_n : array_like
+        Force normal to the pedal [N].
+    pedal_abs_deg : array_like
+        Absolute pedal angle, positive inclined forward [deg].
+
+    Returns
+    -------
+    fx : numpy.ndarray
+        Horizontal force, forward positive [N].
+    fy : numpy.ndarray
+        Vertical force, downward positive [N].
     """
     p = np.deg2rad(pedal_abs_deg)
     fx = -np.asarray(normal_n) * np.sin(p) + np.asarray(shear_n) * np.cos(p)
@@ -23,12 +46,28 @@ def pedal_forces(shear_n, normal_n, pedal_abs_deg):
 
 
 def crank_torque(fx_n, fy_down_n, crank_deg, crank_m: float):
-    """Crank torque (N·m), Eq. 4.2.3.9: ``torq = (f_px·cos q_c − f_py·sin q_c)·l_c``.
+    """Crank torque, Eq. 4.2.3.9: ``torq = (f_px·cos q_c − f_py·sin q_c)·l_c``.
 
     Eq. 4.2.3.9 is written for the model's *upward*-positive vertical force (003 §4.2.3 footnote
     1), so with the measured downward-positive ``Fy`` it reads ``(Fx cos φ + Fy sin φ)·l_c``.
     Check: at φ = 90° the pedal is forward and moving down; a downward push (Fy > 0) gives
     positive, propulsive torque, which is what a quadriceps contraction in its firing window does.
+
+    Parameters
+    ----------
+    fx_n : array_like
+        Horizontal pedal force, forward positive [N].
+    fy_down_n : array_like
+        Vertical pedal force, downward positive [N].
+    crank_deg : array_like
+        Crank angle φ of this pedal's crank from TDC [deg].
+    crank_m : float
+        Crank length ``l_c`` [m].
+
+    Returns
+    -------
+    numpy.ndarray
+        Crank torque, propulsive positive [N·m].
     """
     phi = np.deg2rad(crank_deg)
     fy_up = -np.asarray(fy_down_n)
@@ -36,16 +75,49 @@ def crank_torque(fx_n, fy_down_n, crank_deg, crank_m: float):
 
 
 def angle_bins(crank_deg, bin_deg: float) -> tuple[np.ndarray, np.ndarray]:
-    """Bin index of each sample (bins centred on multiples of ``bin_deg``: [a − w/2, a + w/2))
-    and the bin centres 0, w, …, 360 − w."""
+    """Crank-angle bin of each sample, bins centred on multiples of ``bin_deg``.
+
+    Bin ``k`` is [k·w − w/2, k·w + w/2) modulo 360°.
+
+    Parameters
+    ----------
+    crank_deg : array_like
+        Crank angles, any range [deg].
+    bin_deg : float
+        Bin width ``w`` [deg]; 360 / w is rounded to a whole number of bins.
+
+    Returns
+    -------
+    index : numpy.ndarray
+        Bin index of each sample (int).
+    centres_deg : numpy.ndarray
+        Bin centres 0, w, …, 360 − w [deg].
+    """
     nb = int(round(360.0 / bin_deg))
     b = np.floor(np.mod(np.asarray(crank_deg) + bin_deg / 2, 360.0) / bin_deg).astype(int) % nb
     return b, np.arange(nb) * bin_deg
 
 
 def binned_mean(crank_deg, values: dict, bin_deg: float, mask=None) -> dict:
-    """Mean of each array in ``values`` in crank-angle bins (NaN where a bin is empty), plus the
-    bin centres ``angle_deg`` and counts ``n_samples``."""
+    """Mean of each array in ``values`` in crank-angle bins (:func:`angle_bins`).
+
+    Parameters
+    ----------
+    crank_deg : array_like
+        Crank angle of each sample [deg]; NaN samples are left out.
+    values : dict
+        Name → array, one value per sample (any unit).
+    bin_deg : float
+        Bin width [deg].
+    mask : array_like of bool, optional
+        Only these samples (default all finite ones).
+
+    Returns
+    -------
+    dict
+        ``angle_deg`` (bin centres [deg]), ``n_samples`` (count per bin, int) and, for each
+        name of ``values``, its mean per bin (in its unit; NaN where a bin is empty).
+    """
     crank = np.asarray(crank_deg, dtype=float)
     ok = np.isfinite(crank) if mask is None else (np.asarray(mask) & np.isfinite(crank))
     b, centres = angle_bins(crank[ok], bin_deg)
@@ -58,20 +130,51 @@ def binned_mean(crank_deg, values: dict, bin_deg: float, mask=None) -> dict:
     return out
 
 
-def periodic_profile(profile: dict, crank_deg, name: str) -> np.ndarray:
-    """A binned profile evaluated at crank angles by periodic linear interpolation over the
-    non-empty bins (the passive level "at each crank angle", 003 §4.4.4)."""
-    x = profile["angle_deg"]
-    y = profile[name]
-    ok = np.isfinite(y)
+def periodic_profile(angle_deg, binned, crank_deg) -> np.ndarray:
+    """A binned profile at given crank angles, by periodic linear interpolation.
+
+    The interpolation runs over the non-empty bins only: the passive level "at each crank
+    angle" (003 §4.4.4).
+
+    Parameters
+    ----------
+    angle_deg : numpy.ndarray
+        Bin centres [deg] (:func:`binned_mean`'s ``angle_deg``).
+    binned : numpy.ndarray
+        The profile's value per bin (any unit; NaN where empty).
+    crank_deg : array_like
+        Crank angles to evaluate at, any range [deg].
+
+    Returns
+    -------
+    numpy.ndarray
+        The profile at each crank angle, in the unit of ``binned``; all NaN when fewer than two
+        bins are filled.
+    """
+    ok = np.isfinite(binned)
     if ok.sum() < 2:
         return np.full(np.shape(crank_deg), np.nan)
-    return np.interp(np.mod(crank_deg, 360.0), x[ok], y[ok], period=360.0)
+    return np.interp(np.mod(crank_deg, 360.0), angle_deg[ok], binned[ok], period=360.0)
 
 
 def revolution_window(crank_cum_deg, start_idx: int, n_revs: int) -> tuple[int, int] | None:
-    """Samples ``[i0, i1)`` of ``n_revs`` complete revolutions starting at the first TDC at or
-    after sample ``start_idx`` (``crank_cum_deg`` cumulative, NaN outside Computer 1's log)."""
+    """Samples of ``n_revs`` complete revolutions from the first TDC at or after a sample.
+
+    Parameters
+    ----------
+    crank_cum_deg : array_like
+        Cumulative crank angle [deg], NaN outside Computer 1's log.
+    start_idx : int
+        Sample from which the first TDC is searched.
+    n_revs : int
+        Complete revolutions wanted.
+
+    Returns
+    -------
+    tuple of int or None
+        ``(i0, i1)``: the window is samples ``[i0, i1)``; None when the recording ends (or the
+        crank angle is missing) before the last revolution completes.
+    """
     c = np.asarray(crank_cum_deg, dtype=float)
     n = c.size
     finite = np.isfinite(c)
@@ -89,8 +192,25 @@ def revolution_window(crank_cum_deg, start_idx: int, n_revs: int) -> tuple[int, 
 
 
 def per_revolution_means(crank_cum_deg, values, i0: int, i1: int) -> np.ndarray:
-    """Mean of ``values`` over each complete revolution of samples ``[i0, i1)`` (equally spaced
-    samples, so the mean over a revolution's samples is its time average)."""
+    """Mean of ``values`` over each complete revolution of samples ``[i0, i1)``.
+
+    The samples are equally spaced in time, so the mean over a revolution's samples is its time
+    average.
+
+    Parameters
+    ----------
+    crank_cum_deg : array_like
+        Cumulative crank angle [deg].
+    values : array_like
+        One value per sample (any unit); NaN values are left out.
+    i0, i1 : int
+        The window (:func:`revolution_window`).
+
+    Returns
+    -------
+    numpy.ndarray
+        One mean per revolution, in the unit of ``values``.
+    """
     c = np.asarray(crank_cum_deg, dtype=float)[i0:i1]
     v = np.asarray(values, dtype=float)[i0:i1]
     k = np.floor((c - c[0]) / 360.0 + 1e-9).astype(int)
@@ -99,8 +219,20 @@ def per_revolution_means(crank_cum_deg, values, i0: int, i1: int) -> np.ndarray:
 
 
 def successive_difference_sd(x) -> float:
-    """The SD of a series from its successive differences, ``√(Σ(x_{k+1} − x_k)² / 2(n − 1))``
-    (von Neumann): a slow trend such as fatigue barely enters it. NaN for fewer than 2 values."""
+    """SD of a series from its successive differences (von Neumann).
+
+    ``√(Σ(x_{k+1} − x_k)² / 2(n − 1))``: a slow trend such as fatigue barely enters it.
+
+    Parameters
+    ----------
+    x : array_like
+        The series (any unit); NaN values are left out.
+
+    Returns
+    -------
+    float
+        The SD, in the unit of ``x``; NaN for fewer than 2 values.
+    """
     x = np.asarray(x, dtype=float)
     x = x[np.isfinite(x)]
     if x.size < 2:
@@ -109,13 +241,33 @@ def successive_difference_sd(x) -> float:
 
 
 def burst_angles(time_s, stim, crank_cum_deg, onset_set: float, offset_set: float):
-    """Crank angles (deg from TDC) at Computer 1's stimulation switching packets (003 §4.4.4).
+    """Crank angles at Computer 1's stimulation switching packets (003 §4.4.4).
 
     Only switches the crank angle decided count: an onset whose previous packet was already
     inside the set window [onset, offset) was made by the stimulation period opening, an offset
     whose packet is still inside it by the period closing; both are left out (with the set angles
     unknown, the first onset and last offset are). A burst already on at the first packet has no
-    onset in the log. Returns ``(on_deg, off_deg, n_bursts)``.
+    onset in the log.
+
+    Parameters
+    ----------
+    time_s : array_like
+        Packet (or sample) times [s]; only their order matters.
+    stim : array_like of bool
+        The stimulation flag per packet.
+    crank_cum_deg : array_like
+        Cumulative crank angle per packet [deg].
+    onset_set, offset_set : float
+        The set firing angles [deg]; NaN when unknown.
+
+    Returns
+    -------
+    on_deg : numpy.ndarray
+        Crank angle of each counted onset, in [0, 360) [deg].
+    off_deg : numpy.ndarray
+        Crank angle of each counted offset, in [0, 360) [deg].
+    n_bursts : int
+        Stimulation bursts in the log (one already on at the first packet included).
     """
     s = np.asarray(stim, dtype=bool)
     ang = np.mod(np.asarray(crank_cum_deg, dtype=float), 360.0)
@@ -123,23 +275,24 @@ def burst_angles(time_s, stim, crank_cum_deg, onset_set: float, offset_set: floa
     off = np.flatnonzero(~s[1:] & s[:-1]) + 1
     if np.isfinite(onset_set) and np.isfinite(offset_set):
         width = (offset_set - onset_set) % 360.0
-
-        def inside(a):
-            return np.mod(a - onset_set, 360.0) < width
-        on = on[~inside(ang[on - 1])]
-        off = off[~inside(ang[off])]
+        on = on[~(np.mod(ang[on - 1] - onset_set, 360.0) < width)]
+        off = off[~(np.mod(ang[off] - onset_set, 360.0) < width)]
     else:
         on, off = on[1:], off[:-1]
     return ang[on], ang[off], int(np.sum(s[1:] & ~s[:-1]) + (1 if s[0] else 0))
 
 
-def circular_mean_deg(x) -> float:
-    x = np.deg2rad(np.asarray(x, dtype=float))
-    if x.size == 0:
-        return float("nan")
-    return float(np.rad2deg(np.arctan2(np.sin(x).mean(), np.cos(x).mean())) % 360.0)
-
-
 def angle_difference_deg(a, b):
-    """a − b wrapped to (−180°, 180°]."""
+    """Difference of angles ``a − b`` wrapped to [−180°, 180°).
+
+    Parameters
+    ----------
+    a, b : array_like
+        Angles [deg].
+
+    Returns
+    -------
+    numpy.ndarray
+        The wrapped difference [deg].
+    """
     return (np.asarray(a) - np.asarray(b) + 180.0) % 360.0 - 180.0

@@ -14,22 +14,33 @@ the preceding good samples (the following ones where the file starts in a gap).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..signal import remove_mains, runs
+from ..signal import mains_amplitude, remove_mains, runs
+
+__all__ = ["FIT_SAMPLES", "SMOOTH_TOL_DEG", "PedalAngle", "absolute_pedal_deg",
+           "fill_potentiometer_gap", "prepare_pedal"]
 
 #: how far (deg) a sample may depart from the local step to count as smooth; hum of 0.03 V
 #: (≈1.2°) changes the step by at most ~1.4°; garbage rarely lands within it of both neighbours
 SMOOTH_TOL_DEG = 4.0
+#: good samples a gap's straight line is fitted to
 FIT_SAMPLES = 5
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
 class PedalAngle:
-    beta_deg: np.ndarray             # pedal-to-crank angle, continuous (unwrapped), gap filled
-    gap_mask: np.ndarray             # samples filled by extrapolation
+    """One pedal's potentiometer angle, gap filled.
+
+    ``beta_deg`` is the pedal-to-crank angle [deg], continuous (unwrapped); ``gap_mask`` the
+    samples filled by extrapolation; ``n_gaps`` and ``longest_gap_samples`` count the filled
+    runs; ``hum_deg`` is the mains hum found on it [deg] (0 before :func:`prepare_pedal`).
+    """
+
+    beta_deg: np.ndarray
+    gap_mask: np.ndarray
     n_gaps: int
     longest_gap_samples: int
     hum_deg: float = 0.0
@@ -85,19 +96,22 @@ def fill_potentiometer_gap(beta_deg: np.ndarray, gap_deg: float) -> PedalAngle:
 
 
 def prepare_pedal(beta_deg: np.ndarray, gap_deg: float, fs: float, mains_hz: float) -> PedalAngle:
-    """Gap filled, then mains hum notched out of the continuous pedal-to-crank angle (a notch on
-    the raw signal would ring at every wrap and in the garbage)."""
-    from ..signal import mains_amplitude
+    """The pedal-to-crank angle gap filled, then its mains hum measured and notched out.
 
+    The notch acts on the continuous angle: on the raw signal it would ring at every wrap and
+    in the garbage.
+    """
     p = fill_potentiometer_gap(beta_deg, gap_deg)
+    # hum measured about the straight-line trend: the pedal-to-crank angle turns with the crank
     detrended = p.beta_deg - np.polyval(np.polyfit(np.arange(p.beta_deg.size), p.beta_deg, 1),
                                         np.arange(p.beta_deg.size))
-    p.hum_deg = mains_amplitude(detrended, fs, mains_hz)
-    p.beta_deg = remove_mains(p.beta_deg, fs, mains_hz)
-    return p
+    return replace(p, hum_deg=mains_amplitude(detrended, fs, mains_hz),
+                   beta_deg=remove_mains(p.beta_deg, fs, mains_hz))
 
 
 def absolute_pedal_deg(beta_deg: np.ndarray, crank_deg: np.ndarray) -> np.ndarray:
-    """Absolute pedal angle (003 Fig. 4.4.4.1: positive inclined forward) = pedal-to-crank angle +
-    crank angle, wrapped to (−180°, 180°]."""
+    """Absolute pedal angle (003 Fig. 4.4.4.1: positive inclined forward).
+
+    The pedal-to-crank angle plus the crank angle, wrapped to [−180°, 180°).
+    """
     return _wrap180(np.asarray(beta_deg) + np.asarray(crank_deg))

@@ -8,7 +8,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from ..report import Tables, figure_html, table_html
+from ..render import Tables, figure_html, table_html
 
 
 def trace_figure(trace: pd.DataFrame, title: str):

@@ -49,6 +49,10 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from ..qa import check, where
+
+__all__ = ["ANGLE_DECIMALS", "SWEEP_VALUES", "assign_sweeps", "infer_sweeps"]
+
 #: the values of ``sweep``; "onset+offset" is a trial of both regressions
 SWEEP_VALUES = ("onset", "offset", "onset+offset")
 #: set angles equal to this many decimals (mod 360) are the same angle
@@ -133,8 +137,10 @@ def infer_sweeps(trials: pd.DataFrame) -> pd.DataFrame:
 
 
 def _explicit(trials: pd.DataFrame) -> tuple[pd.Series, pd.Series]:
-    """trials.csv's own ``sweep`` (normalised; "" where empty or not a sweep) and the rows whose
-    value is not a sweep."""
+    """trials.csv's own ``sweep`` and the rows whose value is not a sweep.
+
+    The values are normalised; "" where empty or not a sweep.
+    """
     if "sweep" not in trials.columns:
         empty = pd.Series("", index=trials.index, dtype=object)
         return empty, pd.Series(False, index=trials.index)
@@ -176,9 +182,9 @@ def assign_sweeps(trials: pd.DataFrame) -> tuple[pd.DataFrame, list[dict]]:
     trial_no = pd.to_numeric(t["trial"], errors="coerce")
 
     def row(i, message: str) -> dict:
-        return {"trial_id": t.at[i, "trial_id"], "subject": t.at[i, "subject"],
-                "session": t.at[i, "session"], "trial": trial_no.loc[i], "stage": "cycling",
-                "check": "sweep", "status": "warn", "message": message}
+        # the trial number as a number (trials.csv may hold it as text)
+        return check(where(t.loc[i], "cycling") | {"trial": trial_no.loc[i]}, "sweep", "warn",
+                     message=message)
 
     for i in t.index[bad.to_numpy()]:
         fallback = inferred.at[i, "sweep"]

@@ -21,18 +21,27 @@ minimise the sum of squared differences (§4.4.4). Here:
   failing that the alternative whose recording spans best overlap, flagged as a warning.
 * The drift (tens of ppm: a fraction of a millisecond within one trial) is estimated per session
   as the slope of the trials' offsets against time, with its standard error, and applied.
+
+The functions take the numbers they need as keyword arguments (the ``cycling.*`` settings named in
+each); the stage (:mod:`.stage`) reads them from the study's settings.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.interpolate import CubicSpline
+from scipy.stats import theilslopes
 
 from ..signal import edge_times, level_crossing_times, unwrap_deg
-from ..study import CyclingSettings
 
+__all__ = ["STIM_GROUPS", "Alignment", "C1Crank", "DriftFit", "SyncError", "alignments",
+           "c1_switch_crossings", "c2_switch_edges", "c2_to_c1", "fit_drift", "nearest_option",
+           "prepare_c1", "refit_offset", "resolve_by_overlap", "resolve_by_stim", "score_by_stim",
+           "stim_mismatch"]
+
+#: Computer 1's stimulation-flag columns and the muscle group each switches.
 STIM_GROUPS = {"stim_q": "quadriceps", "stim_h": "hamstrings", "stim_g": "gluteals"}
 
 
@@ -40,30 +49,83 @@ class SyncError(Exception):
     """A trial that cannot be synchronised; the message says why."""
 
 
-@dataclass
+@dataclass(frozen=True)
 class C1Crank:
-    """Computer 1's crank on its own clock: calibrated, cumulative, with the packet statistics."""
+    """Computer 1's crank on its own clock: calibrated, cumulative, with the packet statistics.
+
+    Attributes
+    ----------
+    time_s : numpy.ndarray
+        Packet times on Computer 1's clock [s], strictly increasing; shape (n,).
+    angle_deg : numpy.ndarray
+        Cumulative crank angle (no reset at TDC) [deg]; shape (n,).
+    velocity_dps : numpy.ndarray
+        The ergometer's velocity channel [deg/s]; shape (n,).
+    stim : numpy.ndarray
+        Any muscle group's stimulation flag on (bool); shape (n,).
+    group_flags : dict
+        Each stimulation column of :data:`STIM_GROUPS` present → its flag (bool array).
+    gap_ms : numpy.ndarray
+        Interval before each packet [ms] (the first: 0); shape (n,).
+    median_interval_ms : float
+        Median packet interval [ms].
+    n_dropped : int
+        Packets dropped (outside stalls).
+    n_stalls : int
+        Intervals longer than ``cycling.max_packet_gap_ms``.
+    max_gap_ms : float
+        Longest packet interval [ms].
+    stall_spans_s : list of tuple of float
+        (start, end) of each stall on Computer 1's clock [s].
+    angle_spline : scipy.interpolate.CubicSpline
+        Cubic spline of ``angle_deg`` against ``time_s``.
+    velocity_spline : scipy.interpolate.CubicSpline
+        Cubic spline of ``velocity_dps`` against ``time_s``.
+    """
 
     time_s: np.ndarray
-    angle_deg: np.ndarray            # cumulative (no reset at TDC)
-    velocity_dps: np.ndarray         # the ergometer's velocity channel, deg/s
-    stim: np.ndarray                 # any group's flag on (bool)
-    group_flags: dict                # column -> bool array
-    gap_ms: np.ndarray               # interval before each packet (first: 0)
+    angle_deg: np.ndarray
+    velocity_dps: np.ndarray
+    stim: np.ndarray
+    group_flags: dict
+    gap_ms: np.ndarray
     median_interval_ms: float
     n_dropped: int
     n_stalls: int
     max_gap_ms: float
-    stall_spans_s: list              # (start, end) of each stall on Computer 1's clock
+    stall_spans_s: list
     angle_spline: CubicSpline = field(repr=False)
     velocity_spline: CubicSpline = field(repr=False)
 
 
-def prepare_c1(rec, settings: CyclingSettings) -> C1Crank:
+def prepare_c1(rec, *, crank_count_centre: float, max_packet_gap_ms: float) -> C1Crank:
     """Cumulative crank angle and velocity from Computer 1's calibrated log (003 §4.4.4).
 
     Dropped packets are counted from intervals longer than 1.6× the median (each ≈ one median
-    interval lost); stalls are intervals longer than ``max_packet_gap_ms``.
+    interval lost); stalls are intervals longer than ``max_packet_gap_ms``. A duplicated
+    timestamp carries no new information and is dropped.
+
+    Parameters
+    ----------
+    rec : pipeline.io.recording.Recording
+        Computer 1's log with calibrated ``crank`` [deg] and ``velocity`` channels and optional
+        stimulation flags (:data:`STIM_GROUPS`).
+    crank_count_centre : float
+        ``cycling.crank_count_centre``: fraction of one encoder count added to the angle (the
+        encoder truncates; 0.5 gives the count's centre).
+    max_packet_gap_ms : float
+        ``cycling.max_packet_gap_ms``: a longer packet interval is a stall [ms].
+
+    Returns
+    -------
+    C1Crank
+        The crank on Computer 1's clock, with its packet statistics and splines.
+
+    Raises
+    ------
+    SyncError
+        The log lacks ``crank`` or ``velocity``, its crank is not calibrated to degrees, or it
+        has fewer than 8 packets.
     """
     for ch in ("crank", "velocity"):
         if ch not in rec.channels:
@@ -79,7 +141,7 @@ def prepare_c1(rec, settings: CyclingSettings) -> C1Crank:
     angle = unwrap_deg(rec.data["crank"].to_numpy()[keep])
     fit = rec.fits.get("crank")
     if fit is not None:                        # the encoder truncates: centre of the count
-        angle = angle + settings.crank_count_centre * abs(fit.slope)
+        angle = angle + crank_count_centre * abs(fit.slope)
     rpm = rec.data["velocity"].to_numpy()[keep]
     velocity = rpm * 6.0 if rec.units.get("velocity") == "rpm" else np.gradient(angle, t)
     flags = {c: rec.data[c].to_numpy()[keep] > 0.5 for c in STIM_GROUPS if c in rec.channels}
@@ -89,7 +151,7 @@ def prepare_c1(rec, settings: CyclingSettings) -> C1Crank:
     gap = np.r_[0.0, np.diff(t) * 1e3]
     med = float(np.median(gap[1:]))
     long = gap > 1.6 * med
-    stall = gap > settings.max_packet_gap_ms
+    stall = gap > max_packet_gap_ms
     n_dropped = int(np.sum(np.round(gap[long & ~stall] / med) - 1))
     stall_idx = np.flatnonzero(stall)
     return C1Crank(
@@ -99,40 +161,99 @@ def prepare_c1(rec, settings: CyclingSettings) -> C1Crank:
         angle_spline=CubicSpline(t, angle), velocity_spline=CubicSpline(t, velocity))
 
 
-def c1_switch_crossings(c1: C1Crank, settings: CyclingSettings) -> tuple[np.ndarray, np.ndarray]:
-    """Computer 1 times the crank passes the switch angle, and whether each is usable (not in a
-    stall)."""
-    times, before = level_crossing_times(c1.time_s, c1.angle_deg, settings.switch_angle_deg)
-    usable = c1.gap_ms[np.minimum(before + 1, c1.gap_ms.size - 1)] <= settings.max_packet_gap_ms
+def c1_switch_crossings(c1: C1Crank, *, switch_angle_deg: float,
+                        max_packet_gap_ms: float) -> tuple[np.ndarray, np.ndarray]:
+    """Computer 1 times the crank passes the switch angle, and whether each is usable.
+
+    A crossing is interpolated between packets (:func:`~pipeline.signal.level_crossing_times`);
+    one whose packet interval is a stall is not usable for synchronisation.
+
+    Parameters
+    ----------
+    c1 : C1Crank
+        Computer 1's crank.
+    switch_angle_deg : float
+        ``cycling.switch_angle_deg``: the crank angle the ergometer's switch marks [deg].
+    max_packet_gap_ms : float
+        ``cycling.max_packet_gap_ms``: a longer packet interval is a stall [ms].
+
+    Returns
+    -------
+    times : numpy.ndarray
+        Crossing times on Computer 1's clock [s].
+    usable : numpy.ndarray
+        Bool per crossing: not inside a stall.
+    """
+    times, before = level_crossing_times(c1.time_s, c1.angle_deg, switch_angle_deg)
+    usable = c1.gap_ms[np.minimum(before + 1, c1.gap_ms.size - 1)] <= max_packet_gap_ms
     return times, usable
 
 
-def c2_switch_edges(time_s: np.ndarray, switch_v: np.ndarray, settings: CyclingSettings) -> np.ndarray:
-    """Computer 2 times of the switch edge that marks the switch angle (sub-sample)."""
-    return edge_times(time_s, switch_v, settings.switch_threshold_v,
-                      falling=settings.switch_edge == "falling")
+def c2_switch_edges(time_s: np.ndarray, switch_v: np.ndarray, *, threshold_v: float,
+                    falling: bool) -> np.ndarray:
+    """Computer 2 times of the switch edge that marks the switch angle, to a fraction of a sample.
+
+    Parameters
+    ----------
+    time_s : numpy.ndarray
+        Computer 2 sample times [s]; shape (n,).
+    switch_v : numpy.ndarray
+        The ergometer switch channel [V]; shape (n,).
+    threshold_v : float
+        ``cycling.switch_threshold_v``: the logic threshold [V].
+    falling : bool
+        Whether the marking edge falls (``cycling.switch_edge = "falling"``) or rises.
+
+    Returns
+    -------
+    numpy.ndarray
+        Edge times on Computer 2's clock [s].
+    """
+    return edge_times(time_s, switch_v, threshold_v, falling=falling)
 
 
-@dataclass
+@dataclass(frozen=True)
 class Alignment:
-    """One whole-revolution alternative of a trial's offset."""
+    """One whole-revolution alternative of a trial's offset.
 
-    offset_s: float                  # t_c2 − t_c1 at t_ref (Computer 1 clock)
+    Attributes
+    ----------
+    offset_s : float
+        ``t_c2 − t_c1`` at ``t_ref_s`` [s].
+    t_ref_s : float
+        Reference time of the drift term, on Computer 1's clock [s].
+    pairs_c1 : numpy.ndarray
+        Paired crossing times on Computer 1's clock [s].
+    pairs_c2 : numpy.ndarray
+        Paired edge times on Computer 2's clock [s].
+    rms_ms : float
+        RMS pairing residual [ms].
+    max_ms : float
+        Largest absolute pairing residual [ms].
+    stim_mismatch : int
+        Computer 2 samples whose stimulation state disagrees with Computer 1's (-1: not
+        compared; :func:`score_by_stim`).
+    """
+
+    offset_s: float
     t_ref_s: float
-    pairs_c1: np.ndarray             # paired crossing times (C1 clock)
-    pairs_c2: np.ndarray             # paired edge times (C2 clock)
+    pairs_c1: np.ndarray
+    pairs_c2: np.ndarray
     rms_ms: float = np.nan
     max_ms: float = np.nan
-    stim_mismatch: int = -1          # C2 samples whose stim state disagrees with Computer 1's
+    stim_mismatch: int = -1
 
     @property
     def n_pairs(self) -> int:
+        """Number of paired crossings and edges."""
         return int(self.pairs_c1.size)
 
 
 def _pair(c1: np.ndarray, c2: np.ndarray, shift: float, tol: float):
-    """Nearest-neighbour pairs of ``c1 + shift`` and ``c2`` within ``tol``, one edge per crossing
-    and one crossing per edge."""
+    """Nearest-neighbour pairs of ``c1 + shift`` and ``c2`` within ``tol``.
+
+    One edge per crossing and one crossing per edge; returns the index arrays into each.
+    """
     if c1.size == 0 or c2.size == 0:
         return np.empty(0, dtype=int), np.empty(0, dtype=int)
     pred = c1 + shift
@@ -151,14 +272,57 @@ def _pair(c1: np.ndarray, c2: np.ndarray, shift: float, tol: float):
     return i[sel], j[sel]
 
 
-def alignments(c1_times: np.ndarray, c2_edges: np.ndarray, settings: CyclingSettings,
-               drift: float = 0.0, t_ref: float | None = None) -> list[Alignment]:
-    """Every whole-revolution alternative offset with at least ``min_sync_pairs`` pairs.
+def _refine(c1d: np.ndarray, c2: np.ndarray, shift: float, tol: float, min_pairs: int):
+    """Pairs and least-squares shift from a candidate ``shift``.
 
-    Candidate shifts are all edge − crossing differences; each is refined by least squares
-    (mean difference) over its pairs with outliers (beyond 4 robust SDs, at least 3 ms) dropped.
+    Three rounds of pairing, outliers (beyond 4 robust SDs, at least 3 ms) dropped; returns
+    ``(i, j, shift)``, or None with fewer than ``min_pairs`` pairs.
     """
-    tol = settings.sync_tolerance_ms / 1e3
+    for _ in range(3):
+        i, j = _pair(c1d, c2, shift, tol)
+        if i.size < min_pairs:
+            return None
+        res = c2[j] - c1d[i] - shift
+        mad = 1.4826 * np.median(np.abs(res - np.median(res)))
+        good = np.abs(res - np.median(res)) <= max(4 * mad, 3e-3)
+        i, j = i[good], j[good]
+        if i.size < min_pairs:
+            return None
+        shift = float(np.mean(c2[j] - c1d[i]))
+    return i, j, shift
+
+
+def alignments(c1_times: np.ndarray, c2_edges: np.ndarray, *, tolerance_ms: float,
+               min_pairs: int, drift: float = 0.0, t_ref: float | None = None) -> list[Alignment]:
+    """Every whole-revolution alternative offset with at least ``min_pairs`` pairs.
+
+    Candidate shifts are all edge − crossing differences, clustered within the tolerance; each
+    cluster's median is refined by least squares (mean difference) over its pairs with outliers
+    (beyond 4 robust SDs, at least 3 ms) dropped. An alternative reached from several clusters
+    is kept once (the one with most pairs, then the smallest residual).
+
+    Parameters
+    ----------
+    c1_times : numpy.ndarray
+        Computer 1's usable switch-angle crossings [s].
+    c2_edges : numpy.ndarray
+        Computer 2's switch edges [s].
+    tolerance_ms : float
+        ``cycling.sync_tolerance_ms``: an edge pairs with a crossing within this [ms].
+    min_pairs : int
+        ``cycling.min_sync_pairs``: fewest pairs for an alternative.
+    drift : float, default 0.0
+        Clock drift applied to the crossings [s/s] (1 ppm = 1e-6).
+    t_ref : float, optional
+        Reference time of the drift [s] (Computer 1's clock); default the crossings' mean.
+
+    Returns
+    -------
+    list of Alignment
+        The alternatives in increasing offset, each with its pairs and residuals; empty when
+        there are no crossings or no edges.
+    """
+    tol = tolerance_ms / 1e3
     c1 = np.sort(np.asarray(c1_times, dtype=float))
     c2 = np.sort(np.asarray(c2_edges, dtype=float))
     if c1.size == 0 or c2.size == 0:
@@ -170,28 +334,14 @@ def alignments(c1_times: np.ndarray, c2_edges: np.ndarray, settings: CyclingSett
     cand = np.sort(cand)
     # cluster candidates closer than the tolerance; one representative (median) each
     breaks = np.flatnonzero(np.diff(cand) > tol) + 1
-    groups = np.split(cand, breaks)
     out: list[Alignment] = []
-    for g in groups:
-        if g.size < settings.min_sync_pairs:
+    for g in np.split(cand, breaks):
+        if g.size < min_pairs:
             continue
-        shift = float(np.median(g))
-        ok = True
-        for _ in range(3):
-            i, j = _pair(c1d, c2, shift, tol)
-            if i.size < settings.min_sync_pairs:
-                ok = False
-                break
-            res = c2[j] - c1d[i] - shift
-            mad = 1.4826 * np.median(np.abs(res - np.median(res)))
-            good = np.abs(res - np.median(res)) <= max(4 * mad, 3e-3)
-            i, j = i[good], j[good]
-            if i.size < settings.min_sync_pairs:
-                ok = False
-                break
-            shift = float(np.mean(c2[j] - c1d[i]))
-        if not ok:
+        refined = _refine(c1d, c2, float(np.median(g)), tol, min_pairs)
+        if refined is None:
             continue
+        i, j, shift = refined
         res = (c2[j] - c1d[i] - shift) * 1e3
         out.append(Alignment(shift, t_ref, c1[i], c2[j], float(np.sqrt(np.mean(res**2))),
                              float(np.max(np.abs(res)))))
@@ -204,33 +354,97 @@ def alignments(c1_times: np.ndarray, c2_edges: np.ndarray, settings: CyclingSett
 
 
 def c2_to_c1(t_c2: np.ndarray, offset_s: float, drift: float, t_ref: float) -> np.ndarray:
-    """Computer 1 time of Computer 2 times: inverse of ``t_c2 = t_c1 + o + D·(t_c1 − t_ref)``."""
+    """Computer 1 time of Computer 2 times: the inverse of ``t_c2 = t_c1 + o + D·(t_c1 − t_ref)``.
+
+    Parameters
+    ----------
+    t_c2 : numpy.ndarray
+        Times on Computer 2's clock [s].
+    offset_s : float
+        The offset ``o`` [s].
+    drift : float
+        The drift ``D`` [s/s].
+    t_ref : float
+        Reference time of the drift, Computer 1's clock [s].
+
+    Returns
+    -------
+    numpy.ndarray
+        The same instants on Computer 1's clock [s].
+    """
     return (np.asarray(t_c2, dtype=float) - offset_s + drift * t_ref) / (1.0 + drift)
 
 
 def stim_mismatch(c1: C1Crank, t_c2: np.ndarray, stim_c2: np.ndarray, a: Alignment,
                   drift: float = 0.0) -> int:
-    """Computer 2 samples (inside Computer 1's log) whose stimulation state disagrees with
-    Computer 1's flag under alignment ``a`` (Computer 1's flag holds from its packet on)."""
+    """Computer 2 samples whose stimulation state disagrees with Computer 1's under an alignment.
+
+    Only samples inside Computer 1's log count; Computer 1's flag holds from its packet on.
+
+    Parameters
+    ----------
+    c1 : C1Crank
+        Computer 1's crank and stimulation flag.
+    t_c2 : numpy.ndarray
+        Computer 2 sample times [s].
+    stim_c2 : numpy.ndarray
+        Computer 2's stimulation flag (bool), one per sample.
+    a : Alignment
+        The alignment tested.
+    drift : float, default 0.0
+        Clock drift [s/s].
+
+    Returns
+    -------
+    int
+        Number of disagreeing samples.
+    """
     t1 = c2_to_c1(t_c2, a.offset_s, drift, a.t_ref_s)
     inside = (t1 >= c1.time_s[0]) & (t1 <= c1.time_s[-1])
     k = np.searchsorted(c1.time_s, t1[inside], side="right") - 1
     return int(np.sum(c1.stim[np.clip(k, 0, None)] != stim_c2[inside]))
 
 
-def resolve_by_stim(c1: C1Crank, t_c2: np.ndarray, stim_c2: np.ndarray,
-                    options: list[Alignment]) -> Alignment | None:
+def score_by_stim(c1: C1Crank, t_c2: np.ndarray, stim_c2: np.ndarray,
+                  options: list[Alignment]) -> list[Alignment]:
+    """The alternatives, each with its stimulation mismatch (:func:`stim_mismatch`) filled in.
+
+    Parameters
+    ----------
+    c1, t_c2, stim_c2
+        As for :func:`stim_mismatch`.
+    options : list of Alignment
+        The alternatives (:func:`alignments`).
+
+    Returns
+    -------
+    list of Alignment
+        ``options`` in the same order with ``stim_mismatch`` set.
+    """
+    return [replace(a, stim_mismatch=stim_mismatch(c1, t_c2, stim_c2, a)) for a in options]
+
+
+def resolve_by_stim(c1: C1Crank, options: list[Alignment]) -> Alignment | None:
     """The alternative the stimulation flag singles out, or None where it cannot tell.
 
     Correct alignment: disagreement only at transitions (≤ 1–2 samples each). A wrong revolution
     disagrees over whole bursts where the stimulation period opens or closes; it must be worse
     by at least 10 samples and 3 per transition, or the flag does not resolve the trial.
+
+    Parameters
+    ----------
+    c1 : C1Crank
+        Computer 1's crank and stimulation flag (its transitions set the margins).
+    options : list of Alignment
+        The alternatives, scored by :func:`score_by_stim`.
+
+    Returns
+    -------
+    Alignment or None
+        The resolved alternative; None with fewer than two alternatives, no stimulation
+        transition on Computer 1, or no clear winner.
     """
-    if not options:
-        return None
-    for a in options:
-        a.stim_mismatch = stim_mismatch(c1, t_c2, stim_c2, a)
-    if len(options) == 1:
+    if len(options) <= 1:
         return None
     n_trans = int(np.sum(c1.stim[1:] != c1.stim[:-1]))
     if n_trans == 0:
@@ -243,8 +457,25 @@ def resolve_by_stim(c1: C1Crank, t_c2: np.ndarray, stim_c2: np.ndarray,
 
 
 def resolve_by_overlap(c1: C1Crank, t_c2: np.ndarray, options: list[Alignment]) -> Alignment | None:
-    """The alternative whose mapped Computer 2 span starts and ends nearest Computer 1's (the two
-    computers were started and stopped together, to within a fraction of a revolution)."""
+    """The alternative whose mapped Computer 2 span starts and ends nearest Computer 1's.
+
+    The two computers were started and stopped together, to within a fraction of a revolution.
+
+    Parameters
+    ----------
+    c1 : C1Crank
+        Computer 1's crank (its first and last packet times).
+    t_c2 : numpy.ndarray
+        Computer 2 sample times [s].
+    options : list of Alignment
+        The alternatives.
+
+    Returns
+    -------
+    Alignment or None
+        The alternative with the smallest summed start and end mismatch [s]; None without
+        alternatives.
+    """
     if not options:
         return None
 
@@ -256,7 +487,26 @@ def resolve_by_overlap(c1: C1Crank, t_c2: np.ndarray, options: list[Alignment]) 
 
 def nearest_option(options: list[Alignment], predicted_offset_s: float, t_ref_pred: float,
                    drift: float, limit_s: float) -> Alignment | None:
-    """The alternative closest to a predicted offset (from the session's other trials)."""
+    """The alternative closest to a predicted offset (from the session's other trials).
+
+    Parameters
+    ----------
+    options : list of Alignment
+        The alternatives.
+    predicted_offset_s : float
+        Predicted offset at ``t_ref_pred`` [s].
+    t_ref_pred : float
+        Reference time of the prediction, Computer 1's clock [s].
+    drift : float
+        Drift of the prediction [s/s].
+    limit_s : float
+        Largest accepted distance from the prediction [s].
+
+    Returns
+    -------
+    Alignment or None
+        The closest alternative, or None if none lies within ``limit_s``.
+    """
     if not options:
         return None
     best = min(options, key=lambda a: abs(a.offset_s - predicted_offset_s
@@ -265,24 +515,61 @@ def nearest_option(options: list[Alignment], predicted_offset_s: float, t_ref_pr
     return best if err <= limit_s else None
 
 
-@dataclass
+@dataclass(frozen=True)
 class DriftFit:
+    """A session's clock line ``offset = offset_s + D·(t − t_ref_s)``.
+
+    Attributes
+    ----------
+    drift_ppm : float
+        The drift ``D`` [ppm].
+    se_ppm : float
+        Its OLS standard error [ppm] (NaN from two trials).
+    offset_s : float
+        The offset at ``t_ref_s`` [s].
+    t_ref_s : float
+        Mean reference time of the trials used, Computer 1's clock [s].
+    n_trials : int
+        Trials in the fit.
+    rms_ms : float
+        RMS residual of the trials' offsets about the line [ms].
+    used : numpy.ndarray
+        Bool per input trial: in the fit.
+    """
+
     drift_ppm: float
     se_ppm: float
-    offset_s: float                  # at t_ref_s
+    offset_s: float
     t_ref_s: float
     n_trials: int
     rms_ms: float
-    used: np.ndarray                 # bool per input trial
+    used: np.ndarray
 
 
 def fit_drift(t_ref_s: np.ndarray, offsets_s: np.ndarray, n_min: int,
               outlier_ms: float = 5.0) -> DriftFit | None:
-    """Least-squares line ``offset = a + D·(t − t̄)`` over a session's trials: D is the clock
-    drift. Trials more than ``outlier_ms`` off a first (Theil–Sen) line are left out. The SE is
-    the OLS standard error of the slope."""
-    from scipy.stats import theilslopes
+    """Least-squares line ``offset = a + D·(t − t̄)`` over a session's trials: D is the clock drift.
 
+    Trials more than ``outlier_ms`` off a first (Theil–Sen) line are left out. The SE is the OLS
+    standard error of the slope.
+
+    Parameters
+    ----------
+    t_ref_s : numpy.ndarray
+        Each trial's reference time, Computer 1's clock [s].
+    offsets_s : numpy.ndarray
+        Each trial's offset at its reference time [s].
+    n_min : int
+        Fewest trials for a fit (``cycling.min_drift_trials``).
+    outlier_ms : float, default 5.0
+        Distance from the Theil–Sen line beyond which a trial is left out [ms].
+
+    Returns
+    -------
+    DriftFit or None
+        The line; None with fewer than ``n_min`` finite (or retained) trials or no spread in
+        time.
+    """
     t = np.asarray(t_ref_s, dtype=float)
     o = np.asarray(offsets_s, dtype=float)
     ok = np.isfinite(t) & np.isfinite(o)
@@ -307,7 +594,20 @@ def fit_drift(t_ref_s: np.ndarray, offsets_s: np.ndarray, n_min: int,
 
 
 def refit_offset(a: Alignment, drift: float) -> Alignment:
-    """The alignment's offset re-estimated by least squares with the session's drift applied."""
+    """The alignment's offset re-estimated by least squares with the session's drift applied.
+
+    Parameters
+    ----------
+    a : Alignment
+        The trial's alignment (its pairs and reference time are kept).
+    drift : float
+        The session's drift [s/s].
+
+    Returns
+    -------
+    Alignment
+        Same pairs, new offset [s] and residuals [ms].
+    """
     c1d = a.pairs_c1 + drift * (a.pairs_c1 - a.t_ref_s)
     offset = float(np.mean(a.pairs_c2 - c1d))
     res = (a.pairs_c2 - c1d - offset) * 1e3

@@ -12,16 +12,37 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ._text import (locate_bad_line, normalise_whitespace_body, parse_columns, read_payload,
-                    split_header)
+from ._text import (format_columns, locate_bad_line, normalise_whitespace_body, parse_columns,
+                    read_payload, split_header, write_payload)
 from .errors import RawFormatError
 from .recording import Recording
+
+__all__ = ["read_ads", "parse_ads_header", "REQUIRED_KEYS", "write_ads", "ADC_BITS",
+           "ADC_RANGE_V"]
 
 REQUIRED_KEYS = ("rate_hz", "adc_bits", "adc_range_v", "channels")
 
 
 def parse_ads_header(path: Path, lines: list[str]) -> dict[str, str]:
-    """``key: value`` pairs of the header; the ``; ADS ASCII`` title line carries no pair."""
+    """``key: value`` pairs of the header; the ``; ADS ASCII`` title line carries no pair.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The ADS file, named in errors.
+    lines : list of str
+        The header lines, each starting with ``;`` (as from ``split_header``).
+
+    Returns
+    -------
+    dict of str to str
+        Header key → value, both stripped, in file order.
+
+    Raises
+    ------
+    RawFormatError
+        If a line after the first is not ``key: value``, or a key appears twice.
+    """
     meta: dict[str, str] = {}
     for number, line in enumerate(lines, start=1):
         text = line[1:].strip()
@@ -81,7 +102,29 @@ def _parse_counts(body: bytes, channels: list[str], max_count: int) -> np.ndarra
 
 
 def read_ads(path: Path | str) -> Recording:
-    """Read an ADS export into a recording of volts (counts kept for saturation checks)."""
+    """Read an ADS export into a recording of volts (counts kept for saturation checks).
+
+    Volts are ``lo + count·(hi − lo)/2**adc_bits`` over the header's ``adc_range_v``; sample k is
+    at ``time0_s + k / rate_hz`` (raw-formats §2).
+
+    Parameters
+    ----------
+    path : pathlib.Path or str
+        The ADS file (``.txt``, or ``.gz`` compressed).
+
+    Returns
+    -------
+    Recording
+        ``kind="ads"``: one column per header channel [V], ``time_s`` [s], ``rate_hz`` [Hz],
+        the A/D counts and ``adc_max_count`` (2**bits − 1), the header as ``meta``.
+
+    Raises
+    ------
+    RawFormatError
+        If the file cannot be read, its header lacks or misstates a required key, it has no data
+        lines, or a data line has the wrong number of values or a value that is not a count in
+        0..2**bits − 1 (naming the line).
+    """
     path = Path(path)
     payload = read_payload(path)
     lines, n_header, offset = split_header(payload, b";")
@@ -107,3 +150,67 @@ def read_ads(path: Path | str) -> Recording:
         data=pd.DataFrame(volts, columns=pd.Index(channels, dtype=object), copy=False),
         units=dict.fromkeys(channels, "V"), meta=meta, rate_hz=rate,
         counts=counts, adc_max_count=max_count)
+
+
+#: The lab's A/D converter (raw-formats §2: 12-bit DT2801 board, −10 … 10 V), what
+#: :func:`write_ads` writes unless told otherwise.
+ADC_BITS = 12
+ADC_RANGE_V = (-10.0, 10.0)
+
+
+def write_ads(path: Path | str, header: dict, channels: list[str], counts: np.ndarray,
+              compress: bool = True, adc_bits: int = ADC_BITS,
+              adc_range_v: tuple[float, float] = ADC_RANGE_V) -> Path:
+    """Write an ADS ASCII export (raw-formats §2), the file :func:`read_ads` reads.
+
+    Parameters
+    ----------
+    path : pathlib.Path or str
+        The file to write (parent folders are created); gzip-compressed when ``compress``, so
+        name it ``*.ads.gz`` then.
+    header : dict
+        Header keys in the order written, after ``subject``, ``session`` and ``trial`` (e.g.
+        ``rate_hz`` in Hz, ``time0_s`` in s, ``mode``); a key whose value is None is left out.
+        Floats are written with ``%g``, ``time0_s`` with six decimals (1 µs).
+    channels : list of str
+        Channel names in column order (the ``channels`` key).
+    counts : numpy.ndarray
+        (n_samples, n_channels) A/D counts, integers from 0 to ``2**adc_bits - 1``.
+    compress : bool, default True
+        Gzip the file; the same inputs always give the same bytes.
+    adc_bits : int, default 12
+        The converter's resolution (bits), written as ``adc_bits``.
+    adc_range_v : tuple of float, default (-10.0, 10.0)
+        The converter's input range (V), written as ``adc_range_v``.
+
+    Returns
+    -------
+    pathlib.Path
+        The file written.
+
+    Raises
+    ------
+    ValueError
+        If ``counts`` is not two-dimensional with one column per channel.
+    """
+    path = Path(path)
+    counts = np.asarray(counts)
+    if counts.ndim != 2 or counts.shape[1] != len(channels):
+        raise ValueError(f"counts shape {counts.shape} does not match {len(channels)} channels")
+    meta = {"subject": header.get("subject"), "session": header.get("session"),
+            "trial": header.get("trial")}
+    meta.update(header)
+    meta["adc_bits"] = adc_bits
+    meta["adc_range_v"] = f"{adc_range_v[0]:g} {adc_range_v[1]:g}"
+    meta["channels"] = " ".join(channels)
+    lines = ["; ADS ASCII"]
+    for key, value in meta.items():
+        if value is None:
+            continue
+        if isinstance(value, float):
+            value = f"{value:.6f}" if key == "time0_s" else f"{value:g}"
+        lines.append(f"; {key}: {value}")
+    head = ("\n".join(lines) + "\n").encode()
+    body = format_columns({c: counts[:, i].astype(np.int64) for i, c in enumerate(channels)}, " ")
+    write_payload(path, head + body, compress)
+    return path

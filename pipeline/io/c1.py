@@ -11,16 +11,41 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ._text import locate_bad_line, parse_columns, read_payload, split_header
+from ._text import (format_columns, locate_bad_line, parse_columns, read_payload, split_header,
+                    write_payload)
 from .errors import RawFormatError
 from .recording import Recording
+
+__all__ = ["read_c1", "REQUIRED_COLUMNS", "STIM_COLUMNS", "write_c1"]
 
 REQUIRED_COLUMNS = ("time_ms", "crank", "velocity", "motor_current", "stim_q", "stim_h", "stim_g")
 STIM_COLUMNS = ("stim_q", "stim_h", "stim_g")
 
 
 def read_c1(path: Path | str) -> Recording:
-    """Read a Computer 1 log into a recording of raw counts on Computer 1's clock (seconds)."""
+    """Read a Computer 1 log into a recording of raw counts on Computer 1's clock (seconds).
+
+    Parameters
+    ----------
+    path : pathlib.Path or str
+        The Computer 1 log (``.txt``, or ``.gz`` compressed).
+
+    Returns
+    -------
+    Recording
+        ``kind="c1"``: one column per logged column except ``time_ms`` (crank, velocity and
+        motor current as raw counts, the stimulation flags 0/1), all with unit ``"count"``;
+        ``time_s`` = ``time_ms`` / 1000 [s]; the ``# key<TAB>value`` header as ``meta``;
+        ``rate_hz`` None (packets arrive at irregular intervals, raw-formats §6).
+
+    Raises
+    ------
+    RawFormatError
+        If the file cannot be read, the column header lacks a required column or names one
+        twice, there are no packets, a packet line does not parse (a wrong number of values, a
+        value that is not a number, a stimulation flag other than 0 or 1), or ``time_ms`` goes
+        backwards (naming the line).
+    """
     path = Path(path)
     payload = read_payload(path)
     lines, n_header, offset = split_header(payload, b"#")
@@ -77,3 +102,40 @@ def _line_of_row(body: bytes, row: int, first_line: int) -> int:
             if seen == row:
                 return first_line + i
     return first_line + row
+
+
+def write_c1(path: Path | str, subject: str, trial: int, time_ms: np.ndarray,
+             columns: dict[str, np.ndarray], compress: bool = True) -> Path:
+    """Write a Computer 1 MOTOmed log (raw-formats §6), the file :func:`read_c1` reads.
+
+    Parameters
+    ----------
+    path : pathlib.Path or str
+        The file to write (parent folders are created); gzip-compressed when ``compress``.
+    subject : str
+        The ``# subject`` header line.
+    trial : int
+        The ``# trial`` header line.
+    time_ms : numpy.ndarray
+        Computer 1's packet times (ms), written with one decimal as LabVIEW does.
+    columns : dict of str to numpy.ndarray
+        One value per packet, in file order after ``time_ms``, written as integers: ``crank``,
+        ``velocity`` and ``motor_current`` in raw counts (calibrated by raw-formats §3),
+        ``stim_q``, ``stim_h`` and ``stim_g`` 0/1.
+    compress : bool, default True
+        Gzip the file; the same inputs always give the same bytes.
+
+    Returns
+    -------
+    pathlib.Path
+        The file written.
+    """
+    head = f"# MOTOmed log\n# subject\t{subject}\n# trial\t{trial}\n"
+    names = ["time_ms", *columns]
+    head += "\t".join(names) + "\n"
+    time_text = np.char.mod("%.1f", np.asarray(time_ms, dtype=float))
+    data = {"time_ms": time_text}
+    data.update({k: np.asarray(v).astype(np.int64) for k, v in columns.items()})
+    path = Path(path)
+    write_payload(path, head.encode() + format_columns(data, "\t"), compress)
+    return path

@@ -7,6 +7,7 @@ against the lab's expectation (> 0.999 Biodex torque and angle, > 0.99 pedal for
 
 from __future__ import annotations
 
+import io
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,7 +15,11 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from ._text import read_payload  # gzip and empty-file handling shared with the other readers
 from .errors import RawFormatError
+
+__all__ = ["ChannelFit", "Calibration", "fit_line", "read_calibration", "ANATOMICAL",
+           "REQUIRED_COLUMNS"]
 
 ANATOMICAL = "anatomical"
 REQUIRED_COLUMNS = ("channel", "known", "reading")
@@ -22,7 +27,22 @@ REQUIRED_COLUMNS = ("channel", "known", "reading")
 
 @dataclass(frozen=True)
 class ChannelFit:
-    """A calibration line: ``value = slope * reading + intercept``, with its R² and point count."""
+    """A calibration line: ``value = slope * reading + intercept``, with its R² and point count.
+
+    Parameters
+    ----------
+    channel : str
+        Channel name, as in the recording.
+    slope : float
+        Physical units per reading unit (e.g. [N·m/V] for torque, [deg/count] for the crank).
+    intercept : float
+        Value at a reading of 0, in the channel's physical unit
+        (:data:`~pipeline.io.recording.CHANNEL_UNITS`).
+    r_squared : float
+        Coefficient of determination of the fit (dimensionless).
+    n_points : int
+        Number of calibration rows fitted.
+    """
 
     channel: str
     slope: float
@@ -31,6 +51,19 @@ class ChannelFit:
     n_points: int
 
     def apply(self, reading):
+        """The calibrated value of a reading.
+
+        Parameters
+        ----------
+        reading : array_like
+            Readings, in the recording's unit ([V] for ADS, [count] for Computer 1).
+
+        Returns
+        -------
+        numpy.ndarray
+            ``slope * reading + intercept``, in the channel's physical unit; float, the shape of
+            ``reading``.
+        """
         return self.slope * np.asarray(reading, dtype=float) + self.intercept
 
 
@@ -39,6 +72,16 @@ class Calibration:
     """One session's calibration: a fit per channel and the goniometer check, if any.
 
     ``anatomical`` is ``(stated_angle_deg, angle_reading)`` from the ``anatomical`` row.
+
+    Parameters
+    ----------
+    source : pathlib.Path
+        The calibration CSV, named in errors.
+    fits : dict of str to ChannelFit
+        Calibration line by channel, in first-appearance order.
+    anatomical : tuple of float, optional
+        ``(stated_angle_deg, angle_reading)``: the goniometer's knee angle [deg] and the angle
+        channel's reading there [V]; None without an ``anatomical`` row.
     """
 
     source: Path
@@ -47,17 +90,49 @@ class Calibration:
 
 
 def fit_line(channel: str, known: np.ndarray, reading: np.ndarray) -> ChannelFit:
-    """Least-squares calibration line of ``known`` on ``reading`` (scipy.stats.linregress)."""
+    """Least-squares calibration line of ``known`` on ``reading`` (scipy.stats.linregress).
+
+    Parameters
+    ----------
+    channel : str
+        Channel name.
+    known : numpy.ndarray
+        Applied known values, in the channel's physical unit; shape (n,), n ≥ 2.
+    reading : numpy.ndarray
+        The channel's readings at those values ([V] or [count]); shape (n,), not all equal.
+
+    Returns
+    -------
+    ChannelFit
+        Slope, intercept, R² and ``n``.
+    """
     result = stats.linregress(reading, known)
     return ChannelFit(channel, float(result.slope), float(result.intercept),
                       float(result.rvalue**2), int(len(known)))
 
 
 def read_calibration(path: Path | str) -> Calibration:
-    """Read and fit a calibration CSV; a malformed table is a :class:`RawFormatError`."""
-    from ._text import read_payload  # gzip and empty-file handling shared with the other readers
-    import io
+    """Read and fit a calibration CSV; a malformed table is a :class:`RawFormatError`.
 
+    Parameters
+    ----------
+    path : pathlib.Path or str
+        The calibration table (``channel,known,reading`` columns; ``.csv``, or ``.gz``
+        compressed).
+
+    Returns
+    -------
+    Calibration
+        A :class:`ChannelFit` per channel and the ``anatomical`` row, if any.
+
+    Raises
+    ------
+    RawFormatError
+        If the file cannot be read or is not a CSV table, a column is missing, it has no rows, a
+        ``known`` or ``reading`` is not a number, a channel name is empty, a channel has fewer
+        than two rows with different readings, there is more than one ``anatomical`` row, or an
+        ``anatomical`` row comes without ``angle`` rows (naming the line where there is one).
+    """
     path = Path(path)
     payload = read_payload(path)
     try:

@@ -17,6 +17,8 @@ import pandas as pd
 from .calibration import Calibration, ChannelFit
 from .errors import RawFormatError
 
+__all__ = ["Recording", "calibrate", "as_frame", "CHANNEL_UNITS", "REQUIRED_CALIBRATION"]
+
 #: Physical units of each calibrated channel (raw-formats §3). Uncalibrated channels keep "V" (ADS)
 #: or "count" (Computer 1).
 CHANNEL_UNITS = {
@@ -40,6 +42,30 @@ class Recording:
     ``data`` has one float column per channel; ``time_s`` is that computer's clock in seconds.
     ``counts`` keeps the A/D counts of an ADS file (for saturation checks); ``adc_max_count`` is
     2**bits − 1 there. ``fits`` holds the calibration lines applied, by channel.
+
+    Parameters
+    ----------
+    source : pathlib.Path
+        The raw file read.
+    kind : str
+        ``"ads"`` (ADS export) or ``"c1"`` (Computer 1 log).
+    time_s : numpy.ndarray
+        That computer's clock [s]; shape (n,).
+    data : pandas.DataFrame
+        One float column per channel, n rows, in the units of ``units``.
+    units : dict of str to str
+        Unit of each channel: ``"V"`` or ``"count"`` before calibration, then
+        :data:`CHANNEL_UNITS`.
+    meta : dict of str to str
+        The file's header, key → value.
+    rate_hz : float, optional
+        Nominal sampling rate [Hz] (ADS); None for Computer 1.
+    counts : numpy.ndarray, optional
+        The A/D counts of an ADS file; int64, shape (n, channels).
+    adc_max_count : int, optional
+        The converter's last count, 2**bits − 1 (ADS).
+    fits : dict of str to ChannelFit, optional
+        The calibration lines applied, by channel; empty before :func:`calibrate`.
     """
 
     source: Path
@@ -55,23 +81,41 @@ class Recording:
 
     @property
     def channels(self) -> list[str]:
+        """Channel names, in file order."""
         return list(self.data.columns)
 
     @property
     def n_samples(self) -> int:
+        """Number of samples (rows)."""
         return len(self.time_s)
 
     @property
     def duration_s(self) -> float:
+        """Time from the first to the last sample [s]; 0 for fewer than two samples."""
         return float(self.time_s[-1] - self.time_s[0]) if self.n_samples > 1 else 0.0
 
     @property
     def calibrated(self) -> bool:
+        """Whether calibration lines have been applied (:func:`calibrate`)."""
         return bool(self.fits)
 
     def resolution(self, channel: str) -> float:
-        """One A/D count of ``channel`` in its (calibrated) units; NaN without counts or when
-        the channel never changes. Exact: volts and calibration are linear in the counts."""
+        """One A/D count of ``channel`` in its (calibrated) units.
+
+        NaN without counts or when the channel never changes. Exact: volts and calibration are
+        linear in the counts.
+
+        Parameters
+        ----------
+        channel : str
+            A channel of the recording.
+
+        Returns
+        -------
+        float
+            The value of one count, in the channel's unit (``units[channel]``); NaN for a
+            recording without counts (Computer 1) or a channel that never changes.
+        """
         if self.counts is None:
             return float("nan")
         c = self.counts[:, self.channels.index(channel)]
@@ -79,7 +123,14 @@ class Recording:
         return float(np.ptp(self.data[channel].to_numpy()) / span) if span > 0 else float("nan")
 
     def saturated_samples(self) -> dict[str, int]:
-        """Samples per channel at the converter's first or last count (clipped signal)."""
+        """Samples per channel at the converter's first or last count (clipped signal).
+
+        Returns
+        -------
+        dict of str to int
+            Channel → number of samples at count 0 or ``adc_max_count``; empty for a recording
+            without counts (Computer 1).
+        """
         if self.counts is None:
             return {}
         hit = (self.counts == 0) | (self.counts == self.adc_max_count)
@@ -93,6 +144,26 @@ def calibrate(recording: Recording, calibration: Calibration) -> Recording:
     anatomical angle = calibrated angle − calibrated angle at the anatomical reading + stated angle.
     A channel of :data:`REQUIRED_CALIBRATION` without a line, or an angle channel without the
     anatomical row, is a :class:`RawFormatError` naming the calibration file.
+
+    Parameters
+    ----------
+    recording : Recording
+        An uncalibrated recording ([V] or [count]).
+    calibration : Calibration
+        The session's calibration table.
+
+    Returns
+    -------
+    Recording
+        A copy with every covered channel in its physical unit (:data:`CHANNEL_UNITS`; the knee
+        angle anatomical [deg]), ``units`` updated and the applied lines in ``fits``; channels
+        without a line keep their values and unit.
+
+    Raises
+    ------
+    RawFormatError
+        If a channel of :data:`REQUIRED_CALIBRATION` has no line, or the recording has an angle
+        channel and the table no ``anatomical`` row.
     """
     missing = [c for c in recording.channels if c in REQUIRED_CALIBRATION
                and c not in calibration.fits]
@@ -121,7 +192,18 @@ def calibrate(recording: Recording, calibration: Calibration) -> Recording:
 
 
 def as_frame(recording: Recording) -> pd.DataFrame:
-    """The samples with their time axis as the first column ``time_s``."""
+    """The samples with their time axis as the first column ``time_s``.
+
+    Parameters
+    ----------
+    recording : Recording
+        Any recording.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``time_s`` [s], then one column per channel in the recording's units; a copy.
+    """
     frame = recording.data.copy()
     frame.insert(0, "time_s", recording.time_s)
     return frame

@@ -5,3 +5,11 @@ of ``nmes run``'s ``model`` stage, its report section and the ``nmes model`` com
 Modules: :mod:`.compare` (measured vs modelled curves), :mod:`.stage` (the stage),
 :mod:`.report` (the report section), :mod:`.commands` (the ``nmes model`` click group).
 """
+
+from ..registry import Stage, register
+from . import commands, report, stage
+
+STAGE = register(Stage(
+    name="model", run=stage.run, optional=stage.INPUTS, provides=stage.PROVIDES,
+    report=(report.model_section,), commands=(commands.model,),
+    summary="muscle models fitted to and compared with the measured curves"))

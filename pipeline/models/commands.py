@@ -14,13 +14,23 @@ The group is :data:`model`; ``pipeline.cli`` adds it with ``main.add_command(mod
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import click
 import numpy as np
 import pandas as pd
 
+from ..muscle.cycling import CyclingGeometry, crank_torque_profile
 from ..muscle.params import CyclingParams, QuadricepsParams, load_params
+from ..muscle.quadriceps import isokinetic_torque, isometric_torque_nm
+from ..runner import rewrite_stage_tables
+from ..study import StudyError, require_study
+from ..tables import check_output_folder, read_table
+from .compare import SUMMARY_BRIEF, biodex_inputs, compare_biodex, interaction_tables, summary_notes
+from .stage import INPUTS, compute
+
+__all__ = ["STUDY_DEFAULT", "model"]
 
 STUDY_DEFAULT = Path("raw/example")
 
@@ -55,9 +65,6 @@ def _records(frame: pd.DataFrame) -> list[dict]:
 
 def _study_tables(study_dir: Path, processed_root: Path, names: tuple[str, ...]):
     """The study and the named processed tables; a clear error when `nmes run` has not run."""
-    from ..study import StudyError, require_study
-    from ..tables import read_table
-
     try:
         study = require_study(study_dir)
     except StudyError as exc:
@@ -95,8 +102,6 @@ def model():
 @_json_option
 def predict(angles: str, velocities: str, params_path: Path | None, as_json: bool):
     """Modelled isometric torque per angle and torque at 60° per velocity."""
-    from ..muscle.quadriceps import isokinetic_torque, isometric_torque_nm
-
     p = _params(QuadricepsParams, params_path)
     ang = np.array(_floats(angles, "--angles"))
     vel = np.array(_floats(velocities, "--velocities"))
@@ -135,10 +140,6 @@ def predict(angles: str, velocities: str, params_path: Path | None, as_json: boo
 @_json_option
 def cycling(onset, offset, muscle, thigh_m, shank_m, crank_m, hip_x_m, hip_y_m, rpm, params_path, as_json):
     """Modelled net crank torque in 2° bins for one stimulated muscle group."""
-    from dataclasses import replace
-
-    from ..muscle.cycling import CyclingGeometry, crank_torque_profile
-
     prm = _params(CyclingParams, params_path)
     if rpm is not None:
         if rpm <= 0:
@@ -168,8 +169,6 @@ def cycling(onset, offset, muscle, thigh_m, shank_m, crank_m, hip_x_m, hip_y_m, 
 @_json_option
 def fit(study_dir: Path, processed_root: Path, as_json: bool):
     """Per-subject fits (slack lengths, strength, Hill a and b) to STUDY_DIR's Biodex curves."""
-    from .compare import SUMMARY_BRIEF, biodex_inputs, compare_biodex, summary_notes
-
     _, _, t = _study_tables(study_dir, processed_root, ("biodex_torque_angle", "biodex_isokinetic"))
     iso, kin = biodex_inputs(t["biodex_torque_angle"], t["biodex_isokinetic"])
     if iso.empty and kin.empty:
@@ -196,10 +195,6 @@ def fit(study_dir: Path, processed_root: Path, as_json: bool):
 def compare(study_dir: Path, processed_root: Path, as_json: bool):
     """Measured vs modelled curves (literature and fitted): the model stage of `nmes run` again,
     on the processed tables; rewrites its model_* tables and qa rows in processed/<study>/."""
-    from ..runner import rewrite_stage_tables
-    from ..tables import check_output_folder
-    from .stage import INPUTS, compute
-
     study, folder, t = _study_tables(study_dir, processed_root, INPUTS)
     check_output_folder(folder, "processed")  # only a folder nmes owns: else UserError, exit 2
     out = compute(t, study)
@@ -212,8 +207,6 @@ def compare(study_dir: Path, processed_root: Path, as_json: bool):
         click.echo(json.dumps({"directory": str(folder), "fit_summary": _records(summary),
                                "cycling_by_muscle": _records(by)}, indent=2))
         return
-    from .compare import SUMMARY_BRIEF, summary_notes
-
     _echo_table(summary[SUMMARY_BRIEF], False, "Biodex curves, RMS % of max:")
     for line in summary_notes(summary):
         click.echo(line)
@@ -233,8 +226,6 @@ def compare(study_dir: Path, processed_root: Path, as_json: bool):
 @_json_option
 def interaction(study_dir: Path, processed_root: Path, n_starts: int, as_json: bool):
     """Seed 000 §5.4: swap the force–length curve, refit arms, refit Hill; how each moved the rest."""
-    from .compare import biodex_inputs, interaction_tables
-
     _, _, t = _study_tables(study_dir, processed_root, ("biodex_torque_angle", "biodex_isokinetic"))
     iso, kin = biodex_inputs(t["biodex_torque_angle"], t["biodex_isokinetic"])
     res = interaction_tables(iso, kin, n_starts=n_starts)

@@ -55,12 +55,15 @@ from ..muscle import cycling as C
 from ..muscle.curves import delp_force_length, sarcomere_force_length
 from ..muscle.fitting import (FitResult, fit_hill_constants, fit_slack_lengths, fit_strength,
                       normalise_isometric, paired_test)
-from ..muscle.params import CyclingParams, QuadricepsParams
+from ..muscle.interaction import parameter_interaction
+from ..muscle.params import CyclingParams, MomentArmQuadratic, QuadricepsParams
 from ..muscle.quadriceps import isokinetic_torque, isometric_torque_nm, knee_moment_arm_m
 
 __all__ = ["biodex_inputs", "fit_subject", "fit_verdicts", "summary_notes", "compare_biodex", "compare_cycling",
            "model_curves", "interaction_tables", "compare_all", "PREDICTION_COLUMNS",
-           "AGREEMENT_COLUMNS", "SUMMARY_COLUMNS", "PARAMETER_COLUMNS"]
+           "AGREEMENT_COLUMNS", "SUMMARY_COLUMNS", "PARAMETER_COLUMNS", "CYCLING_PROFILE_COLUMNS",
+           "CURVE_COLUMNS", "CURVE_LABEL", "SUMMARY_BRIEF", "POOLED", "OVER_SUBJECTS",
+           "CYCLING_REVOLUTIONS"]
 
 PREDICTION_COLUMNS = ["subject", "curve", "angle_deg", "velocity_dps", "measured_torque_nm",
                       "measured_normalised", "literature_torque_nm", "literature_normalised",
@@ -488,29 +491,42 @@ def compare_cycling(profiles: pd.DataFrame | None, subjects: pd.DataFrame,
             frame[f"{name}_torque_nm"] = mods.get(name, np.full(ang.size, np.nan))
         prof_parts.append(frame)
         for name, mod in mods.items():
-            ok = np.isfinite(meas) & np.isfinite(mod)
-            m, y = meas[ok], mod[ok]
-            r = float(np.corrcoef(m, y)[0, 1]) if ok.sum() >= 3 and np.std(m) > 0 and np.std(y) > 0 else np.nan
-            rms = float(np.sqrt(np.mean((y - m) ** 2))) if ok.any() else np.nan
-            peak = float(np.max(np.abs(m))) if ok.any() else np.nan
             agree.append({**keys, "muscle": muscle, "onset_deg": stim[muscle][0],
-                          "offset_deg": stim[muscle][1], "variant": name, "n_bins": int(ok.sum()),
-                          "pearson_r": r, "rms_nm": rms,
-                          "rms_percent": rms / peak * 100.0 if ok.any() and peak > 0 else np.nan,
-                          "measured_mean_nm": float(m.mean()) if ok.any() else np.nan,
-                          "model_mean_nm": float(y.mean()) if ok.any() else np.nan,
-                          "measured_peak_deg": float(ang[ok][np.argmax(m)]) if ok.any() else np.nan,
-                          "model_peak_deg": float(ang[ok][np.argmax(y)]) if ok.any() else np.nan})
-    if prof_parts:
-        def column(f, c):
-            v = f[c]
-            return np.asarray(v, dtype=float) if np.ndim(v) else np.full(len(f["angle_deg"]), v, dtype=object)
-
-        table = pd.DataFrame({c: np.concatenate([column(f, c) for f in prof_parts])
-                              for c in CYCLING_PROFILE_COLUMNS if c in prof_parts[0]}).infer_objects()
-    return {"profiles": table.reindex(columns=CYCLING_PROFILE_COLUMNS) if prof_parts else empty["profiles"],
+                          "offset_deg": stim[muscle][1], "variant": name,
+                          **_profile_agreement(ang, meas, mod)})
+    return {"profiles": _profile_table(prof_parts) if prof_parts else empty["profiles"],
             "agreement": pd.DataFrame(agree, columns=AGREEMENT_COLUMNS),
             "skipped": pd.DataFrame(skipped, columns=["trial_id", "reason"])}
+
+
+def _profile_agreement(ang: np.ndarray, meas: np.ndarray, mod: np.ndarray) -> dict:
+    """One modelled crank-torque profile against the measured one, over the 2° bins where both
+    are finite: Pearson r, RMS difference (N·m, and % of the measured peak), the means and the
+    angles of the two peaks."""
+    ok = np.isfinite(meas) & np.isfinite(mod)
+    m, y = meas[ok], mod[ok]
+    r = float(np.corrcoef(m, y)[0, 1]) if ok.sum() >= 3 and np.std(m) > 0 and np.std(y) > 0 else np.nan
+    rms = float(np.sqrt(np.mean((y - m) ** 2))) if ok.any() else np.nan
+    peak = float(np.max(np.abs(m))) if ok.any() else np.nan
+    return {"n_bins": int(ok.sum()), "pearson_r": r, "rms_nm": rms,
+            "rms_percent": rms / peak * 100.0 if ok.any() and peak > 0 else np.nan,
+            "measured_mean_nm": float(m.mean()) if ok.any() else np.nan,
+            "model_mean_nm": float(y.mean()) if ok.any() else np.nan,
+            "measured_peak_deg": float(ang[ok][np.argmax(m)]) if ok.any() else np.nan,
+            "model_peak_deg": float(ang[ok][np.argmax(y)]) if ok.any() else np.nan}
+
+
+def _profile_column(frame: dict, column: str) -> np.ndarray:
+    """One column of one trial's profile frame, the trial's scalars repeated for each bin."""
+    v = frame[column]
+    return np.asarray(v, dtype=float) if np.ndim(v) else np.full(len(frame["angle_deg"]), v, dtype=object)
+
+
+def _profile_table(frames: list[dict]) -> pd.DataFrame:
+    """``model_cycling_profiles`` from the trials' profile frames (bins in rows)."""
+    table = pd.DataFrame({c: np.concatenate([_profile_column(f, c) for f in frames])
+                          for c in CYCLING_PROFILE_COLUMNS if c in frames[0]}).infer_objects()
+    return table.reindex(columns=CYCLING_PROFILE_COLUMNS)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -555,8 +571,6 @@ def model_curves(fitted: dict, base: QuadricepsParams | None = None, steps: pd.D
 
 
 def _step_params(row, lit: QuadricepsParams) -> QuadricepsParams:
-    from ..muscle.params import MomentArmQuadratic
-
     p = lit.with_slack_lengths(float(row["vastus_slack_m"]), float(row["rectus_slack_m"]))
     return replace(p, force_length=row["force_length"],
                    moment_arm=MomentArmQuadratic(float(row["c0_m"]), float(row["c1_m_per_rad"]),
@@ -570,8 +584,6 @@ def interaction_tables(iso: pd.DataFrame, kin: pd.DataFrame, base: QuadricepsPar
     flat tables: ``steps`` (with each step's ``fit_status``/``fit_reason``), ``moves``,
     ``correlation`` (long: ``matrix, parameter, other, r``; only from fits that passed) and
     ``tests`` (over subjects). Empty tables when either curve is missing."""
-    from ..muscle.interaction import parameter_interaction
-
     if iso.empty or kin.empty or iso["knee_angle_deg"].nunique() < 3 or (kin["velocity_dps"] > 0).sum() < 2:
         return {k: pd.DataFrame() for k in ("steps", "moves", "correlation", "tests")}
     res = parameter_interaction(iso, kin, base, n_starts=n_starts, seed=seed)

@@ -16,8 +16,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from ..report import Tables, figure_html, table_html
+from ..render import Tables, figure_html, table_html
 from .compare import CURVE_LABEL
+
+__all__ = ["model_section"]
 
 LIT, FIT = "#1f77b4", "#d62728"
 
@@ -201,6 +203,89 @@ def _constants_html(params: pd.DataFrame) -> str:
     return text
 
 
+def _fit_errors_html(summary: pd.DataFrame) -> str:
+    """The failed fits, then the per-subject fit errors and the literature-vs-fitted tests."""
+    parts = [_failures_html(summary)]
+    per = summary[summary["subject"] != "all"]
+    over = summary[summary["subject"] == "all"]
+    parts.append("<h3>Fit errors</h3><p>RMS error as % of the normalised maximum (000 reports "
+                 "13.8 % and 13.5 % for the torque–angle fits). A fit fails — and its subject's "
+                 "fitted model is used nowhere downstream — when the optimiser did not converge, a "
+                 "parameter sits at a bound, the Jacobian is singular or a standard error is not "
+                 "finite, or the RMS error is above the limit (docs/model.md); failed fits are "
+                 "retried first, from start values computed from the data, then by differential "
+                 "evolution. Per-subject rows are descriptive: the points of one curve are "
+                 "not independent, so no test is made on them.</p>"
+                 + table_html(per[[c for c in ("subject", "curve", "n_points", "rms_literature_percent",
+                                               "rms_fitted_percent", "fit_status", "fit_method",
+                                               "fit_reason") if c in per]]))
+    if len(over):
+        parts.append("<p>Literature vs fitted over subjects: each subject's mean squared "
+                     "normalised error under each variant, paired t-test over subjects (unit = "
+                     "subject; subjects whose fit failed left out; not estimable with fewer than "
+                     "2 residual degrees of freedom).</p>"
+                     + table_html(over[[c for c in ("curve", "unit", "n_units", "mean_sq_literature",
+                                                    "mean_sq_fitted", "t", "df", "p", "test_status",
+                                                    "test_reason") if c in over]]))
+    return "".join(parts)
+
+
+def _interaction_html(pred: pd.DataFrame, curves: pd.DataFrame, steps: pd.DataFrame,
+                      moves: pd.DataFrame | None, corr: pd.DataFrame | None,
+                      tests: pd.DataFrame | None) -> str:
+    """Seed 000 §5.4's parameter-interaction steps: figure, failed steps, moves, correlation, tests."""
+    parts = []
+    parts.append("<h3>Parameter interaction (seed 000 §5.4)</h3><p>Each step refits one part "
+                 "of the model to all subjects' normalised curves, starting from the step "
+                 "before: swap the force–length curve, refit the moment arm with the slack "
+                 "lengths, refit Hill's a and b. The moves table shows how each refit moved the "
+                 "other parameters; the correlation matrix how interchangeable they are.</p>")
+    parts.append(figure_html(_interaction_fig(pred, curves, steps), "parameter interaction"))
+    failed = steps[steps["fit_status"] != "ok"] if "fit_status" in steps else steps.iloc[:0]
+    if len(failed):
+        parts.append("<p class='failed'>Failed steps (no curve, moves or tests from them): "
+                     + "; ".join(f"<b>{html.escape(str(r['step']))}</b>: {html.escape(str(r['fit_reason']))}"
+                                 for _, r in failed.iterrows()) + "</p>")
+    parts.append(table_html(steps))
+    if moves is not None and len(moves):
+        parts.append("<p>Change from the previous step:</p>" + table_html(moves))
+    if corr is not None and len(corr):
+        m = corr[corr["matrix"] == "isometric"].pivot(index="parameter", columns="other", values="r")
+        parts.append("<p>Correlation of the five fitted parameters (step sarcomere_arm):</p>"
+                     + table_html(m.reset_index(), "{:.2f}"))
+    if tests is not None and len(tests):
+        parts.append("<p>Tests between consecutive steps: per-subject mean squared errors, "
+                     "paired over subjects (000 §5.2–5.3 paired the points; points are not "
+                     "independent units).</p>" + table_html(tests))
+    return "".join(parts)
+
+
+def _crank_torque_html(prof: pd.DataFrame, agree: pd.DataFrame, summary: pd.DataFrame | None
+                       ) -> str:
+    """Measured vs modelled crank torque: figure, subjects without a fitted variant, agreement."""
+    parts = []
+    parts.append("<h3>Crank torque</h3><p>Each active cycling trial simulated with the subject's "
+                 "geometry, stimulated muscle group and firing angles (seed 003 §4.2); Pearson "
+                 "r and RMS difference over the 2° bins.</p>")
+    parts.append(figure_html(_cycling_fig(prof, agree), "measured vs modelled crank torque"))
+    if summary is not None and len(summary) and "fit_status" in summary:
+        gone = sorted({str(r["subject"]) for _, r in summary.iterrows()
+                       if r["subject"] != "all" and r["fit_status"] != "ok"})
+        quad = set(agree.loc[agree["muscle"] == "quadriceps", "subject"].astype(str))
+        gone = [g for g in gone if g in quad]
+        if gone:
+            parts.append("<p class='failed'>No fitted variant for " + ", ".join(map(html.escape, gone))
+                         + ": a fit of the subject failed (see Failed fits); only the literature "
+                         "model is compared.</p>")
+    by = agree.groupby(["muscle", "variant"]).agg(
+        n_trials=("trial_id", "nunique"), pearson_r_mean=("pearson_r", "mean"),
+        pearson_r_min=("pearson_r", "min"), rms_nm_mean=("rms_nm", "mean")).reset_index()
+    parts.append(table_html(by))
+    parts.append(table_html(agree[["trial_id", "muscle", "onset_deg", "offset_deg", "variant",
+                                   "pearson_r", "rms_nm", "measured_mean_nm", "model_mean_nm"]]))
+    return "".join(parts)
+
+
 def model_section(tables: Tables) -> str | None:
     """HTML of the model section, or ``None`` when the model stage wrote nothing to show."""
     pred = tables.get("model_predictions")
@@ -228,72 +313,12 @@ def model_section(tables: Tables) -> str | None:
         if (pred["curve"] == "torque_velocity").any():
             parts.append(figure_html(_torque_velocity_fig(pred), "measured vs modelled torque-velocity"))
     if summary is not None and len(summary):
-        parts.append(_failures_html(summary))
-        per = summary[summary["subject"] != "all"]
-        over = summary[summary["subject"] == "all"]
-        parts.append("<h3>Fit errors</h3><p>RMS error as % of the normalised maximum (000 reports "
-                     "13.8 % and 13.5 % for the torque–angle fits). A fit fails — and its subject's "
-                     "fitted model is used nowhere downstream — when the optimiser did not converge, a "
-                     "parameter sits at a bound, the Jacobian is singular or a standard error is not "
-                     "finite, or the RMS error is above the limit (docs/model.md); failed fits are "
-                     "retried first, from start values computed from the data, then by differential "
-                     "evolution. Per-subject rows are descriptive: the points of one curve are "
-                     "not independent, so no test is made on them.</p>"
-                     + table_html(per[[c for c in ("subject", "curve", "n_points", "rms_literature_percent",
-                                                   "rms_fitted_percent", "fit_status", "fit_method",
-                                                   "fit_reason") if c in per]]))
-        if len(over):
-            parts.append("<p>Literature vs fitted over subjects: each subject's mean squared "
-                         "normalised error under each variant, paired t-test over subjects (unit = "
-                         "subject; subjects whose fit failed left out; not estimable with fewer than "
-                         "2 residual degrees of freedom).</p>"
-                         + table_html(over[[c for c in ("curve", "unit", "n_units", "mean_sq_literature",
-                                                        "mean_sq_fitted", "t", "df", "p", "test_status",
-                                                        "test_reason") if c in over]]))
+        parts.append(_fit_errors_html(summary))
     if params is not None and len(params):
         parts.append("<h3>Fitted constants</h3>" + _constants_html(params))
     parts.append(figure_html(_curves_fig(curves), "moment arms and force-length curves"))
     if steps is not None and len(steps):
-        parts.append("<h3>Parameter interaction (seed 000 §5.4)</h3><p>Each step refits one part "
-                     "of the model to all subjects' normalised curves, starting from the step "
-                     "before: swap the force–length curve, refit the moment arm with the slack "
-                     "lengths, refit Hill's a and b. The moves table shows how each refit moved the "
-                     "other parameters; the correlation matrix how interchangeable they are.</p>")
-        parts.append(figure_html(_interaction_fig(pred, curves, steps), "parameter interaction"))
-        failed = steps[steps["fit_status"] != "ok"] if "fit_status" in steps else steps.iloc[:0]
-        if len(failed):
-            parts.append("<p class='failed'>Failed steps (no curve, moves or tests from them): "
-                         + "; ".join(f"<b>{html.escape(str(r['step']))}</b>: {html.escape(str(r['fit_reason']))}"
-                                     for _, r in failed.iterrows()) + "</p>")
-        parts.append(table_html(steps))
-        if moves is not None and len(moves):
-            parts.append("<p>Change from the previous step:</p>" + table_html(moves))
-        if corr is not None and len(corr):
-            m = corr[corr["matrix"] == "isometric"].pivot(index="parameter", columns="other", values="r")
-            parts.append("<p>Correlation of the five fitted parameters (step sarcomere_arm):</p>"
-                         + table_html(m.reset_index(), "{:.2f}"))
-        if tests is not None and len(tests):
-            parts.append("<p>Tests between consecutive steps: per-subject mean squared errors, "
-                         "paired over subjects (000 §5.2–5.3 paired the points; points are not "
-                         "independent units).</p>" + table_html(tests))
+        parts.append(_interaction_html(pred, curves, steps, moves, corr, tests))
     if prof is not None and len(prof) and agree is not None and len(agree):
-        parts.append("<h3>Crank torque</h3><p>Each active cycling trial simulated with the subject's "
-                     "geometry, stimulated muscle group and firing angles (seed 003 §4.2); Pearson "
-                     "r and RMS difference over the 2° bins.</p>")
-        parts.append(figure_html(_cycling_fig(prof, agree), "measured vs modelled crank torque"))
-        if summary is not None and len(summary) and "fit_status" in summary:
-            gone = sorted({str(r["subject"]) for _, r in summary.iterrows()
-                           if r["subject"] != "all" and r["fit_status"] != "ok"})
-            quad = set(agree.loc[agree["muscle"] == "quadriceps", "subject"].astype(str))
-            gone = [g for g in gone if g in quad]
-            if gone:
-                parts.append("<p class='failed'>No fitted variant for " + ", ".join(map(html.escape, gone))
-                             + ": a fit of the subject failed (see Failed fits); only the literature "
-                             "model is compared.</p>")
-        by = agree.groupby(["muscle", "variant"]).agg(
-            n_trials=("trial_id", "nunique"), pearson_r_mean=("pearson_r", "mean"),
-            pearson_r_min=("pearson_r", "min"), rms_nm_mean=("rms_nm", "mean")).reset_index()
-        parts.append(table_html(by))
-        parts.append(table_html(agree[["trial_id", "muscle", "onset_deg", "offset_deg", "variant",
-                                       "pearson_r", "rms_nm", "measured_mean_nm", "model_mean_nm"]]))
+        parts.append(_crank_torque_html(prof, agree, summary))
     return "".join(parts)

@@ -24,9 +24,12 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from ..runner import Context, Stage, qa_rows
-from .compare import CURVE_LABEL, OVER_SUBJECTS, compare_all
 from ..muscle.fitting import RMS_LIMIT_PERCENT
+from ..qa import check, qa_rows, where
+from ..runner import Context
+from .compare import CURVE_LABEL, OVER_SUBJECTS, compare_all
+
+__all__ = ["INPUTS", "PROVIDES", "RMS_LIMIT", "R_WARN", "compute", "qa_for", "run"]
 
 #: a fit fails above these RMS errors (% of max): fitting.RMS_LIMIT_PERCENT (seed 000's fits
 #: reached 13.5–13.8 % isometric and 9.4 % isokinetic on real data)
@@ -58,43 +61,43 @@ def qa_for(out: dict, inputs: dict) -> list[dict]:
     and its limit otherwise); failed interaction steps (fail, subject ``all``); skipped or poorly
     agreeing cycling trials (warn)."""
     rows = []
-    base = {"stage": "model"}
+    base = {"stage": "model"}      # no trial: trial_id, session and trial are left empty
     for name in ("biodex_torque_angle", "biodex_isokinetic", "cycling_profiles"):
         t = inputs.get(name)
         if t is None or len(t) == 0:
-            rows.append(base | {"check": f"input_{name}", "status": "warn",
-                                "message": f"no {name} table: that comparison is empty"})
+            rows.append(check(base, f"input_{name}", "warn",
+                              message=f"no {name} table: that comparison is empty"))
     summary = out["model_fit_summary"]
     for _, r in summary[summary["subject"] != OVER_SUBJECTS].iterrows():
-        where = base | {"subject": r["subject"], "check": f"fit_{r['curve']}"}
+        subject = base | {"subject": r["subject"]}
+        fit_check = f"fit_{r['curve']}"
         label = CURVE_LABEL.get(r["curve"], r["curve"])
         if r["fit_status"] != "ok":
-            rows.append(where | {"status": "fail", "message":
-                                 f"{r['subject']}: {label} fit failed: {r['fit_reason']}; the subject's "
-                                 "fitted model is not used (no fitted variant downstream)"})
+            rows.append(check(subject, fit_check, "fail", message=(
+                f"{r['subject']}: {label} fit failed: {r['fit_reason']}; the subject's "
+                "fitted model is not used (no fitted variant downstream)")))
         else:
-            rows.append(where | {"status": "pass", "value": r["rms_fitted_percent"],
-                                 "limit": RMS_LIMIT.get(r["curve"], np.nan),
-                                 "message": f"{r['subject']}: {label} fit, RMS error % of max "
-                                            "(fails above the limit)"})
+            rows.append(check(subject, fit_check, "pass", r["rms_fitted_percent"],
+                              RMS_LIMIT.get(r["curve"], np.nan),
+                              f"{r['subject']}: {label} fit, RMS error % of max "
+                              "(fails above the limit)"))
     steps = out["model_interaction"]
     if len(steps) and "fit_status" in steps:
         for _, r in steps[steps["fit_status"] != "ok"].iterrows():
-            rows.append(base | {"subject": OVER_SUBJECTS, "check": "fit_interaction", "status": "fail",
-                                "message": f"interaction step {r['step']} (pooled subjects) failed: "
-                                           f"{r['fit_reason']}; no curve, moves or tests from it"})
+            rows.append(check(base | {"subject": OVER_SUBJECTS}, "fit_interaction", "fail",
+                              message=f"interaction step {r['step']} (pooled subjects) failed: "
+                                      f"{r['fit_reason']}; no curve, moves or tests from it"))
     agree = out["model_cycling_agreement"]
     if len(agree):
         best = agree.sort_values("variant").drop_duplicates("trial_id", keep="first")   # fitted < literature
         for _, r in best.iterrows():
             low = not np.isfinite(r["pearson_r"]) or r["pearson_r"] < R_WARN
-            rows.append(base | {"trial_id": r["trial_id"], "subject": r["subject"], "session": r["session"],
-                                "trial": r["trial"], "check": "cycling_agreement",
-                                "status": "warn" if low else "pass", "value": r["pearson_r"],
-                                "limit": R_WARN, "message": f"Pearson r, model ({r['variant']}) vs measured crank torque"})
+            rows.append(check(where(r, "model"), "cycling_agreement", "warn" if low else "pass",
+                              r["pearson_r"], R_WARN,
+                              f"Pearson r, model ({r['variant']}) vs measured crank torque"))
     for _, r in out["_skipped"].iterrows():
-        rows.append(base | {"trial_id": r["trial_id"], "check": "cycling_model", "status": "warn",
-                            "message": f"not modelled: {r['reason']}"})
+        rows.append(check(base | {"trial_id": r["trial_id"]}, "cycling_model", "warn",
+                          message=f"not modelled: {r['reason']}"))
     return rows
 
 
@@ -117,4 +120,3 @@ def run(ctx: Context) -> dict[str, pd.DataFrame]:
     return compute(ctx.tables, ctx.study)
 
 
-STAGE = Stage(name="model", requires=(), provides=PROVIDES, run=run)

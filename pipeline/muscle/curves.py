@@ -22,7 +22,7 @@ from .params import HillParams, SarcomereParams
 __all__ = [
     "DELP_POINTS", "delp_force_length", "sarcomere_force_length", "force_length",
     "force_length_and_slope", "pennation_angle", "tendon_force", "tendon_stiffness",
-    "fibre_velocity", "hill_force",
+    "fibre_velocity", "hill_force", "DELP_TABLE_X", "DELP_TABLE_Y", "delp_force_length_fast",
 ]
 
 #: Delp et al. (1990) active force–length points (normalised fibre length, normalised force).
@@ -63,12 +63,37 @@ DELP_TABLE_Y = np.ascontiguousarray(np.maximum(_DELP(DELP_TABLE_X), 0.0))
 
 
 def delp_force_length_fast(l_norm):
-    """Delp factor from :data:`DELP_TABLE_X` by linear interpolation (error < 2e-9)."""
+    """Delp factor from :data:`DELP_TABLE_X` by linear interpolation (error < 2e-9).
+
+    Parameters
+    ----------
+    l_norm : array_like
+        Normalised fibre length, as for :func:`delp_force_length`.
+
+    Returns
+    -------
+    numpy.ndarray
+        :func:`delp_force_length`'s factor to within 2e-9.
+    """
     return np.interp(l_norm, DELP_TABLE_X, DELP_TABLE_Y, left=0.0, right=0.0)
 
 
 def delp_force_length(l_norm):
-    """Delp et al. (1990) active force–length factor at normalised fibre length ``l_norm``."""
+    """Delp et al. (1990) active force–length factor at normalised fibre length ``l_norm``.
+
+    The natural cubic spline through :data:`DELP_POINTS`, clipped at 0 (module docstring).
+
+    Parameters
+    ----------
+    l_norm : array_like
+        Fibre length over optimal fibre length (dimensionless).
+
+    Returns
+    -------
+    numpy.ndarray
+        Active force–length factor (dimensionless, 0 to 1), the shape of ``l_norm``; 0 outside
+        [0.401, 1.621].
+    """
     return _delp(l_norm, slope=False)
 
 
@@ -86,13 +111,49 @@ def sarcomere_force_length(l_norm, params: SarcomereParams | None = None):
     Piecewise linear in sarcomere length; ``l_norm = 1`` is the 2.64 µm optimum. With the
     defaults: 0 below 0.492, 0.5 at 0.644, 1 on [1, 1.064], 0 above 1.606 — the same long-length
     reach as Delp's curve but with less force at short lengths (Delp gives 0.72 at 0.644).
+
+    Parameters
+    ----------
+    l_norm : array_like
+        Fibre length over optimal fibre length (dimensionless).
+    params : SarcomereParams, optional
+        Filament lengths [µm] and the short-length shape; default :class:`SarcomereParams()`.
+
+    Returns
+    -------
+    numpy.ndarray
+        Active force–length factor (dimensionless, 0 to 1), the shape of ``l_norm``.
     """
     x, f = _sarcomere_points(params or SarcomereParams())
     return np.interp(np.asarray(l_norm, dtype=float), x, f, left=0.0, right=0.0)
 
 
 def force_length_and_slope(l_norm, kind: str = "delp", sarcomere: SarcomereParams | None = None):
-    """Force–length factor and its slope d fl / d l_norm (for Jacobians)."""
+    """Force–length factor and its slope d fl / d l_norm (for Jacobians).
+
+    Parameters
+    ----------
+    l_norm : array_like
+        Fibre length over optimal fibre length (dimensionless).
+    kind : {"delp", "sarcomere"}, default "delp"
+        The curve: :func:`delp_force_length` or :func:`sarcomere_force_length`.
+    sarcomere : SarcomereParams, optional
+        Parameters of the sarcomere curve; default :class:`SarcomereParams()`.
+
+    Returns
+    -------
+    fl : numpy.ndarray
+        Active force–length factor (dimensionless), the shape of ``l_norm``.
+    slope : numpy.ndarray
+        d fl / d l_norm (dimensionless), the shape of ``l_norm``: the spline's slope (Delp) or
+        the linear piece's (sarcomere); 0 outside the curve's range and, for Delp, where the
+        spline is clipped at 0.
+
+    Raises
+    ------
+    ValueError
+        If ``kind`` is not ``"delp"`` or ``"sarcomere"``.
+    """
     if kind == "delp":
         return _delp(l_norm)
     if kind == "sarcomere":
@@ -106,7 +167,23 @@ def force_length_and_slope(l_norm, kind: str = "delp", sarcomere: SarcomereParam
 
 
 def force_length(l_norm, kind: str = "delp", sarcomere: SarcomereParams | None = None):
-    """Active force–length factor by name: ``"delp"`` or ``"sarcomere"``."""
+    """Active force–length factor by name: ``"delp"`` or ``"sarcomere"``.
+
+    Parameters
+    ----------
+    l_norm, kind, sarcomere
+        As for :func:`force_length_and_slope`.
+
+    Returns
+    -------
+    numpy.ndarray
+        Active force–length factor (dimensionless, 0 to 1), the shape of ``l_norm``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``kind``.
+    """
     if kind == "delp":
         return _delp(l_norm, slope=False)
     if kind == "sarcomere":
@@ -119,13 +196,42 @@ def pennation_angle(l_f, l_fo, alpha0):
 
     ``ArcCsc[l_f·Csc[α0]/l_fo]`` = ``arcsin(l_fo·sin α0 / l_f)``: constant muscle thickness
     ``l_fo·sin α0`` (003 Eq. 4.2.2.6). Fibres shorter than the thickness are clipped to 90°.
+
+    Parameters
+    ----------
+    l_f : array_like
+        Fibre length [m].
+    l_fo : array_like
+        Optimal fibre length [m].
+    alpha0 : array_like
+        Pennation angle at optimal fibre length [rad].
+
+    Returns
+    -------
+    numpy.ndarray
+        Pennation angle [rad], in [0, π/2] for positive lengths; broadcast shape of the inputs.
     """
     ratio = np.asarray(l_fo, dtype=float) * np.sin(alpha0) / np.asarray(l_f, dtype=float)
     return np.arcsin(np.clip(ratio, -1.0, 1.0))
 
 
 def tendon_stiffness(f0, l_ts, strain_at_f0=0.033):
-    """Linear tendon stiffness (N/m) that gives ``strain_at_f0`` at force ``f0`` (000 App. A)."""
+    """Linear tendon stiffness (N/m) that gives ``strain_at_f0`` at force ``f0`` (000 App. A).
+
+    Parameters
+    ----------
+    f0 : array_like
+        Maximum isometric force [N].
+    l_ts : array_like
+        Tendon slack length [m].
+    strain_at_f0 : float or array_like, default 0.033
+        Tendon strain at force ``f0`` (dimensionless; 3.3 %, Zajac 1989).
+
+    Returns
+    -------
+    numpy.ndarray
+        Stiffness ``f0 / (strain_at_f0·l_ts)`` [N/m]; broadcast shape of the inputs.
+    """
     return np.asarray(f0, dtype=float) / (strain_at_f0 * np.asarray(l_ts, dtype=float))
 
 
@@ -134,6 +240,22 @@ def tendon_force(l_t, l_ts, f0, strain_at_f0=0.033):
 
     003 Eq. 4.2.2.8 keeps the tendon at slack length when the belly is short, and Eq. 4.2.2.9 is
     linear in the stretch, so the tendon pushes never: ``F_t = k_t·max(l_t − l_ts, 0)``.
+
+    Parameters
+    ----------
+    l_t : array_like
+        Tendon length [m].
+    l_ts : array_like
+        Tendon slack length [m].
+    f0 : array_like
+        Maximum isometric force of the muscle [N] (sets the stiffness, :func:`tendon_stiffness`).
+    strain_at_f0 : float or array_like, default 0.033
+        Tendon strain at force ``f0`` (dimensionless).
+
+    Returns
+    -------
+    numpy.ndarray
+        Tendon force [N], ≥ 0; broadcast shape of the inputs.
     """
     stretch = np.maximum(np.asarray(l_t, dtype=float) - l_ts, 0.0)
     return tendon_stiffness(f0, l_ts, strain_at_f0) * stretch
@@ -155,6 +277,29 @@ def fibre_velocity(f_fibre, f_iso, activation, f0, l_fo, hill: HillParams | None
     every activation (at A = 1, the only case the seeds simulate, the two readings coincide).
     Above ``eccentric_linear_above``·F_iso the lengthening branch continues linearly with its
     slope there (the thesis's Eq. 4.2.2.3 error trap, which "never eventuated").
+
+    Parameters
+    ----------
+    f_fibre : array_like
+        Fibre force [N].
+    f_iso : array_like
+        Isometric force at the current length and activation, F0·A·fl [N] (floored at
+        1e-9·F0).
+    activation : array_like
+        Activation A (dimensionless, 0 to 1).
+    f0 : array_like
+        Maximum isometric force F0 [N].
+    l_fo : array_like
+        Optimal fibre length [m].
+    hill : HillParams, optional
+        Force–velocity constants; default :class:`HillParams()`.
+    fl : array_like, optional
+        Force–length factor (dimensionless); required when ``hill.a_scales_with_length``.
+
+    Returns
+    -------
+    numpy.ndarray
+        Fibre velocity [m/s], lengthening positive; broadcast shape of the inputs.
     """
     hill = hill or HillParams()
     f = np.asarray(f_fibre, dtype=float)
@@ -182,12 +327,27 @@ def fibre_velocity(f_fibre, f_iso, activation, f0, l_fo, hill: HillParams | None
 
 
 def hill_force(v, f_iso, activation, f0, l_fo, hill: HillParams | None = None, fl=None):
-    """Fibre force (N) at fibre velocity ``v`` (m/s, lengthening positive): the inverse of
-    :func:`fibre_velocity` without the linear continuation.
+    """Fibre force (N) at fibre velocity ``v`` (m/s, lengthening positive).
+
+    The inverse of :func:`fibre_velocity` without the linear continuation.
 
     Shortening: ``F = (b·F_iso + a·A·v)/(b − v)``, zero at ``v = −b·F_iso/(a·A)`` (v_max) and
-    clipped at 0 beyond. Lengthening: ``F = F_iso (c + e·v·K)/(c + v·K)`` with c = b(1 − e)F_iso,
+    clipped at 0 beyond. Lengthening: ``F = F_iso (c − e·v·K)/(c − v·K)`` with c = b(1 − e)F_iso,
     K = a·A + F_iso, which tends to ``e·F_iso`` (1.25·F_iso) as v → ∞.
+
+    Parameters
+    ----------
+    v : array_like
+        Fibre velocity [m/s], lengthening positive.
+    f_iso, activation, f0, l_fo, hill, fl
+        As for :func:`fibre_velocity`: isometric force F0·A·fl [N], activation A, maximum
+        isometric force F0 [N], optimal fibre length [m], the Hill constants and the
+        force–length factor.
+
+    Returns
+    -------
+    numpy.ndarray
+        Fibre force [N], ≥ 0 in shortening; broadcast shape of the inputs.
     """
     hill = hill or HillParams()
     v = np.asarray(v, dtype=float)

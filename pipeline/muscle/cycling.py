@@ -39,9 +39,12 @@ from typing import Mapping
 
 import numpy as np
 import pandas as pd
+from scipy import integrate
 
 from .params import ActivationParams, CyclingParams, MTUParams
-from .quadriceps import SCALAR_MAX_UNITS, MTUBatch, integrate_fibres, knee_moment_arm_integral_m, knee_moment_arm_m, mtu_state
+from .quadriceps import (SCALAR_MAX_UNITS, MTUBatch, compile_scalar_rhs, integrate_fibres,
+                         isometric_equilibrium, knee_moment_arm_integral_m, knee_moment_arm_m,
+                         mtu_state)
 
 __all__ = [
     "CyclingGeometry", "geometry_from_subjects", "leg_kinematics", "thesis_angular_accelerations",
@@ -298,10 +301,6 @@ def _integrate_scalar(batch: MTUBatch, fourier, omega_dps: float, events: dict, 
     Tolerances as :func:`~pipeline.muscle.quadriceps.integrate_fibres`' LSODA (rtol 1e-6,
     atol 1e-9 m); the Jacobian is diagonal (units independent).
     """
-    from scipy import integrate
-
-    from .quadriceps import compile_scalar_rhs
-
     c0, ca, cb, kvec = fourier
     n = HERMITE_POINTS
     period = 360.0 / omega_dps
@@ -358,10 +357,31 @@ def simulate_cycling(geom: CyclingGeometry, stimulation: Mapping[str, tuple[floa
     duration = params.n_revolutions * 360.0 / omega_dps
     n_t = params.n_revolutions * samples_per_rev + 1
     t_out = np.linspace(0.0, duration, n_t)
+    fourier = _length_series(geom, params, units, omega_dps)
+    l_mt = _length_function(*fourier)
+    events = {g: activation_events(*stimulation[g], params.rpm, duration, params.muscles.activation) for g in groups}
+    act, act_many = _activation_functions(events, units)
 
-    # Muscle–tendon lengths are smooth periodic functions of crank angle: a truncated Fourier
-    # series (coefficients from the closed form on a 1024-point grid) is exact to < 1e-9 m and
-    # smooth, where a piecewise-linear table would put a kink in the ODE every grid step.
+    q = params.muscles.quadriceps
+    batch = MTUBatch.from_params([u for _, u in units], q.hill, q.force_length, q.sarcomere)
+    y0 = isometric_equilibrium(batch, l_mt(0.0), act(0.0))["fibre_length"]
+    if method == "lsoda" and kernel == "auto":
+        kernel = "scalar" if len(units) <= SCALAR_MAX_UNITS else "numpy"
+    if method == "lsoda" and kernel == "scalar":
+        sol = _integrate_scalar(batch, fourier, omega_dps, events, [g for g, _ in units],
+                                t_out, y0, rtol, atol)
+    else:
+        sol = integrate_fibres(batch, l_mt, act, t_out, y0, method, rtol, atol)
+    return _trial_outputs(geom, params, units, batch, sol, t_out, act_many(t_out), omega_dps)
+
+
+def _length_series(geom: CyclingGeometry, params: CyclingParams, units, omega_dps: float):
+    """Fourier coefficients ``(c0, ca, cb, kvec)`` of each unit's muscle–tendon length in time.
+
+    Muscle–tendon lengths are smooth periodic functions of crank angle: a truncated Fourier
+    series (coefficients from the closed form on a 1024-point grid) is exact to < 1e-9 m and
+    smooth, where a piecewise-linear table would put a kink in the ODE every grid step.
+    """
     n_grid = 1024
     grid = np.arange(n_grid) * 360.0 / n_grid
     kin = leg_kinematics(geom, grid, params.trunk_recline_deg)
@@ -374,15 +394,23 @@ def simulate_cycling(geom: CyclingGeometry, stimulation: Mapping[str, tuple[floa
     ca = 2.0 * spec[:, 1:n_h].real                       # cos coefficients
     cb = -2.0 * spec[:, 1:n_h].imag                      # sin coefficients
     kvec = np.arange(1, n_h) * math.radians(omega_dps)
+    return c0, ca, cb, kvec
 
+
+def _length_function(c0, ca, cb, kvec):
+    """``l_mt(t)``: every unit's muscle–tendon length [m] at time(s) ``t`` [s], from the series."""
     def l_mt(t):
         if np.ndim(t) == 0:
             arg = kvec * t
             return c0 + ca @ np.cos(arg) + cb @ np.sin(arg)
         arg = np.asarray(t)[..., None] * kvec
         return c0 + np.cos(arg) @ ca.T + np.sin(arg) @ cb.T
+    return l_mt
 
-    events = {g: activation_events(*stimulation[g], params.rpm, duration, params.muscles.activation) for g in groups}
+
+def _activation_functions(events: dict, units):
+    """``act(t)`` (every unit at one time) and ``act_many(t)`` (at many times), from each group's
+    activation events (:func:`activation_events`): first-order steps towards each target."""
     ev_t = [events[g][0] for g, _ in units]
     width = max(e.size for e in ev_t)
     pad = lambda arrs, fill: np.stack([np.concatenate([a, np.full(width - a.size, fill)]) for a in arrs])
@@ -401,23 +429,16 @@ def simulate_cycling(geom: CyclingGeometry, stimulation: Mapping[str, tuple[floa
         k = (E_t[None] <= t).sum(axis=2) - 1                      # (n_t, n_units)
         r = rows[None, :]
         return E_target[r, k] + (E_a[r, k] - E_target[r, k]) * np.exp(-(t[:, :, 0] - E_t[r, k]) / E_tau[r, k])
+    return act, act_many
 
-    q = params.muscles.quadriceps
-    batch = MTUBatch.from_params([u for _, u in units], q.hill, q.force_length, q.sarcomere)
-    from .quadriceps import isometric_equilibrium
-    y0 = isometric_equilibrium(batch, l_mt(0.0), act(0.0))["fibre_length"]
-    if method == "lsoda" and kernel == "auto":
-        kernel = "scalar" if len(units) <= SCALAR_MAX_UNITS else "numpy"
-    if method == "lsoda" and kernel == "scalar":
-        sol = _integrate_scalar(batch, (c0, ca, cb, kvec), omega_dps, events, [g for g, _ in units],
-                                t_out, y0, rtol, atol)
-    else:
-        sol = integrate_fibres(batch, l_mt, act, t_out, y0, method, rtol, atol)
 
+def _trial_outputs(geom: CyclingGeometry, params: CyclingParams, units, batch, sol, t_out, a_t,
+                   omega_dps: float) -> pd.DataFrame:
+    """The trial's table from the fibre lengths ``sol``: kinematics, moments, pedal forces,
+    crank torque, and each unit's force and activation ``a_t`` (n_t, n_units)."""
     crank = np.mod(omega_dps * t_out, 360.0)
     kin_t = leg_kinematics(geom, crank, params.trunk_recline_deg)
     lengths, knee_arms, hip_arms = zip(*[_unit_geometry(params, u, kin_t["knee_flexion_deg"], kin_t["hip_flexion_deg"]) for _, u in units])
-    a_t = act_many(t_out)                                          # (n_t, n_units)
     st = mtu_state(batch, sol, np.stack(lengths, axis=1), a_t)
     force = st["tendon_force"]
     m_knee = (force * np.stack(knee_arms, axis=1)).sum(axis=1)

@@ -44,10 +44,12 @@ from typing import NamedTuple
 import numpy as np
 import pandas as pd
 from scipy import optimize, stats
+from scipy.stats import qmc
 
 from ..inference import MIN_RESIDUAL_DF, MODEL_RTOL, spread_is_noise, t_report
 from .params import MomentArmQuadratic, QuadricepsParams
-from .quadriceps import isokinetic_torque, isometric_torque_nm, knee_moment_arm_m
+from .quadriceps import (MTUBatch, isokinetic_torque, isometric_equilibrium, isometric_torque_nm,
+                         knee_moment_arm_m, mtu_lengths_m)
 
 __all__ = [
     "FitResult", "FitCheck", "assess_fit", "normalise_isometric", "normalise_isokinetic",
@@ -286,8 +288,6 @@ def _lattice_starts(fun, lower, upper, grid, keep, grid_costs=None):
 
 def _sample_starts(fun, lower, upper, n, keep, seed):
     """The ``keep`` best of ``n`` scrambled-Sobol points inside the bounds (seeded), on the data."""
-    from scipy.stats import qmc
-
     pts = qmc.scale(qmc.Sobol(len(lower), seed=seed).random(n), lower, upper)
     costs = np.array([np.sum(fun(x) ** 2) for x in pts])
     return [pts[i] for i in np.argsort(costs, kind="stable")[:keep]]
@@ -374,10 +374,6 @@ def isometric_residuals(params: QuadricepsParams, data: pd.DataFrame) -> np.ndar
 def _slack_grid_costs(params: QuadricepsParams, unique: np.ndarray, inv: np.ndarray, meas: np.ndarray):
     """Sum of squared normalised residuals for many (vastus, rectus) slack-length pairs at once:
     one isometric equilibrium over pairs × angles × 2 units instead of a loop over pairs."""
-    from dataclasses import replace as dc_replace
-
-    from .quadriceps import MTUBatch, isometric_equilibrium, knee_moment_arm_m, mtu_lengths_m
-
     l_mt = mtu_lengths_m(params, unique)                       # (2, n_a)
     arm = knee_moment_arm_m(unique, params.moment_arm)
     base = MTUBatch.from_params(params.mtus, params.hill, params.force_length, params.sarcomere)
@@ -388,7 +384,7 @@ def _slack_grid_costs(params: QuadricepsParams, unique: np.ndarray, inv: np.ndar
         unit = np.tile(np.repeat([0, 1], n_a), n_p)               # order: pt, unit, angle
         l_ts = np.repeat(np.asarray(pts, float), n_a, axis=1).ravel()
         b = base.take(unit)
-        b = dc_replace(b, l_ts=l_ts, k_t=b.f0 / (strain[unit] * l_ts))
+        b = replace(b, l_ts=l_ts, k_t=b.f0 / (strain[unit] * l_ts))
         eq = isometric_equilibrium(b, np.tile(l_mt.ravel(), n_p), params.activation)
         torque = (eq["tendon_force"].reshape(n_p, 2, n_a) * arm).sum(axis=1)[:, inv]   # (n_p, n)
         mm = np.einsum("ij,ij->i", torque, torque)

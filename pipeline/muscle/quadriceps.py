@@ -1,5 +1,6 @@
-"""Quadriceps Hill model (seed 000 App. A, 003 §4.2.2): two muscle–tendon units, isometric
-equilibrium and dynamic (isokinetic) contractions.
+"""Quadriceps Hill model (seed 000 App. A, 003 §4.2.2): two muscle–tendon units.
+
+Isometric equilibrium and dynamic (isokinetic) contractions.
 
 Chain of equations for one unit, given muscle–tendon length ``l_mt``, activation ``A`` and the
 state, fibre length ``l_f`` (003 Fig. 4.2.2.2):
@@ -29,21 +30,24 @@ costs a tenth of numpy's per-call overhead; reference path
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
 import pandas as pd
 from scipy import integrate
+from scipy.sparse import identity
 
-from .curves import fibre_velocity, force_length
+from .curves import (_DELP, DELP_TABLE_X, DELP_TABLE_Y, _sarcomere_points, fibre_velocity,
+                     force_length)
 from .params import HillParams, MomentArmQuadratic, MTUParams, QuadricepsParams, SarcomereParams
 
 __all__ = [
     "knee_moment_arm_m", "knee_moment_arm_integral_m", "mtu_lengths_m", "MTUBatch",
     "mtu_state", "isometric_equilibrium", "isometric_torque_nm", "isometric_curve",
     "integrate_fibres", "isokinetic_torque", "isokinetic_curve", "isokinetic_contraction",
-    "compile_scalar_rhs", "SCALAR_MAX_UNITS",
+    "compile_scalar_rhs", "SCALAR_MAX_UNITS", "velocity_kernel", "isokinetic_batch",
 ]
 
 
@@ -56,6 +60,19 @@ def knee_moment_arm_m(knee_flexion_deg, arm: MomentArmQuadratic | None = None):
 
     000 Eq. 2 / Eq. 1 with θ = −flexion in rad (the paper's flexion-negative convention; see
     :class:`~pipeline.muscle.params.MomentArmQuadratic`).
+
+    Parameters
+    ----------
+    knee_flexion_deg : array_like
+        Anatomical knee flexion [deg], 0 at full extension, flexion positive.
+    arm : MomentArmQuadratic, optional
+        Coefficients of the quadratic [m, m/rad, m/rad²]; default Kellis & Baltzopoulos (000
+        Eq. 2).
+
+    Returns
+    -------
+    numpy.ndarray
+        Moment arm [m]; the shape of ``knee_flexion_deg``.
     """
     arm = arm or MomentArmQuadratic()
     theta = -np.deg2rad(np.asarray(knee_flexion_deg, dtype=float))
@@ -63,7 +80,21 @@ def knee_moment_arm_m(knee_flexion_deg, arm: MomentArmQuadratic | None = None):
 
 
 def knee_moment_arm_integral_m(knee_flexion_deg, arm: MomentArmQuadratic | None = None):
-    """∫₀^φ d_k dφ (m): the quadriceps' lengthening from full extension to flexion φ (deg)."""
+    """∫₀^φ d_k dφ (m): the quadriceps' lengthening from full extension to flexion φ (deg).
+
+    Parameters
+    ----------
+    knee_flexion_deg : array_like
+        Anatomical knee flexion φ [deg], flexion positive.
+    arm : MomentArmQuadratic, optional
+        Coefficients of the moment-arm quadratic; default Kellis & Baltzopoulos (000 Eq. 2).
+
+    Returns
+    -------
+    numpy.ndarray
+        Muscle–tendon lengthening [m] (the integral over φ in rad); the shape of
+        ``knee_flexion_deg``.
+    """
     arm = arm or MomentArmQuadratic()
     phi = np.deg2rad(np.asarray(knee_flexion_deg, dtype=float))
     # d(φ) = c0 − c1 φ + c2 φ² in terms of flexion φ = −θ
@@ -71,7 +102,24 @@ def knee_moment_arm_integral_m(knee_flexion_deg, arm: MomentArmQuadratic | None 
 
 
 def mtu_lengths_m(params: QuadricepsParams, knee_flexion_deg, hip_flexion_deg=None):
-    """Muscle–tendon lengths (m) of (vastus, rectus femoris) at knee flexion (deg): shape (2, n)."""
+    """Muscle–tendon lengths (m) of (vastus, rectus femoris) at knee flexion (deg): shape (2, n).
+
+    Anatomical length + :func:`knee_moment_arm_integral_m` ± the hip term (000 App. A).
+
+    Parameters
+    ----------
+    params : QuadricepsParams
+        The model.
+    knee_flexion_deg : array_like
+        Anatomical knee flexion [deg], flexion positive; shape (n,).
+    hip_flexion_deg : float or array_like, optional
+        Hip flexion [deg]; default ``params.hip_flexion_deg`` (the Biodex seat, 90°).
+
+    Returns
+    -------
+    numpy.ndarray
+        Muscle–tendon length [m], one row per unit (vastus, rectus femoris); shape (2, n).
+    """
     hip = params.hip_flexion_deg if hip_flexion_deg is None else hip_flexion_deg
     dl = knee_moment_arm_integral_m(knee_flexion_deg, params.moment_arm)
     out = []
@@ -91,6 +139,32 @@ class MTUBatch:
 
     Build with :meth:`from_params`. ``fl_kind`` and ``sarcomere`` are shared by the batch;
     Hill constants may differ per unit (``a_rel``, ``b_rel``).
+
+    Parameters
+    ----------
+    f0 : numpy.ndarray
+        Maximum isometric force [N].
+    l_fo : numpy.ndarray
+        Optimal fibre length [m].
+    alpha0 : numpy.ndarray
+        Pennation angle at optimal fibre length [rad].
+    l_ts : numpy.ndarray
+        Tendon slack length [m].
+    k_t : numpy.ndarray
+        Tendon stiffness [N/m].
+    thickness : numpy.ndarray
+        Muscle thickness ``l_fo·sin α0`` [m] (constant, 003 Eq. 4.2.2.6).
+    a_rel : numpy.ndarray
+        Hill's a over F0 (dimensionless).
+    b_rel : numpy.ndarray
+        Hill's b in optimal fibre lengths per second [1/s].
+    hill : HillParams
+        The batch's shared Hill options (eccentric asymptote and continuation, whether a
+        scales with length); its ``a_rel`` and ``b_rel_per_s`` are not used.
+    fl_kind : {"delp", "sarcomere"}, default "delp"
+        The force–length curve.
+    sarcomere : SarcomereParams, optional
+        Parameters of the sarcomere curve.
     """
 
     f0: np.ndarray
@@ -108,7 +182,25 @@ class MTUBatch:
     @classmethod
     def from_params(cls, mtus: Sequence[MTUParams], hill: HillParams | Sequence[HillParams],
                     fl_kind: str = "delp", sarcomere: SarcomereParams | None = None) -> "MTUBatch":
-        """A batch from unit parameters and one Hill set (or one per unit)."""
+        """A batch from unit parameters and one Hill set (or one per unit).
+
+        Parameters
+        ----------
+        mtus : sequence of MTUParams
+            The units, in batch order.
+        hill : HillParams or sequence of HillParams
+            One Hill set for every unit, or one per unit; the first gives the batch's shared
+            options.
+        fl_kind : {"delp", "sarcomere"}, default "delp"
+            The force–length curve.
+        sarcomere : SarcomereParams, optional
+            Parameters of the sarcomere curve.
+
+        Returns
+        -------
+        MTUBatch
+            Arrays of shape (len(mtus),), the tendon stiffness from each unit's strain at F0.
+        """
         hills = [hill] * len(mtus) if isinstance(hill, HillParams) else list(hill)
         arr = lambda xs: np.array(xs, dtype=float)
         f0 = arr([m.max_isometric_force_n for m in mtus])
@@ -122,7 +214,18 @@ class MTUBatch:
                    sarcomere=sarcomere)
 
     def take(self, index) -> "MTUBatch":
-        """The batch repeated/reordered by ``index`` (e.g. ``np.tile``-style expansion)."""
+        """The batch repeated/reordered by ``index`` (e.g. ``np.tile``-style expansion).
+
+        Parameters
+        ----------
+        index : array_like of int
+            Unit indices into this batch, repeats allowed; shape (m,).
+
+        Returns
+        -------
+        MTUBatch
+            A batch of m units; the shared options unchanged.
+        """
         pick = lambda x: x[index]
         return MTUBatch(pick(self.f0), pick(self.l_fo), pick(self.alpha0), pick(self.l_ts),
                         pick(self.k_t), pick(self.thickness), pick(self.a_rel), pick(self.b_rel),
@@ -133,6 +236,26 @@ def mtu_state(batch: MTUBatch, l_f, l_mt, activation) -> dict[str, np.ndarray]:
     """Every quantity of the force chain (module docstring, steps 1–7) at fibre length ``l_f``.
 
     Returns ``alpha, belly, tendon_length, tendon_force, fibre_force, f_iso, fl, velocity``.
+
+    Parameters
+    ----------
+    batch : MTUBatch
+        The units, n of them.
+    l_f : array_like
+        Fibre length [m]; shape (n,) or (k, n) (broadcast against the batch), floored just
+        above the muscle thickness.
+    l_mt : array_like
+        Muscle–tendon length [m], same shape.
+    activation : array_like
+        Activation (dimensionless, 0 to 1), broadcastable to ``l_f``.
+
+    Returns
+    -------
+    dict of str to numpy.ndarray
+        ``alpha`` pennation [rad], ``belly`` belly length [m], ``tendon_length`` [m],
+        ``tendon_force`` [N], ``fibre_force`` [N], ``f_iso`` isometric force [N], ``fl``
+        force–length factor (dimensionless), ``velocity`` fibre velocity [m/s], lengthening
+        positive; each the broadcast shape.
     """
     l_f = np.maximum(np.asarray(l_f, dtype=float), batch.thickness * (1.0 + 1e-9) + 1e-12)
     sin_a = batch.thickness / l_f
@@ -166,6 +289,24 @@ def isometric_equilibrium(batch: MTUBatch, l_mt, activation, tol_m: float = 1e-1
     tendon is slack (F_f = 0 ≤ F_iso); at x_lo = l_mt − l_ts(1 + ε0·A·max fl) the tendon force
     is at least the largest possible F_iso (F_f ≥ F_t ≥ F_iso). Returns :func:`mtu_state` at the
     root plus ``fibre_length``.
+
+    Parameters
+    ----------
+    batch : MTUBatch
+        The units, n of them.
+    l_mt : array_like
+        Muscle–tendon length [m]; shape (n,).
+    activation : array_like
+        Activation (dimensionless, 0 to 1); scalar or shape (n,).
+    tol_m : float, default 1e-12
+        Stop when no unit's belly-length step exceeds this [m].
+    max_iter : int, default 60
+        Most false-position iterations.
+
+    Returns
+    -------
+    dict of str to numpy.ndarray
+        :func:`mtu_state`'s quantities at the root and ``fibre_length`` [m]; each shape (n,).
     """
     l_mt = np.asarray(l_mt, dtype=float)
     act = np.broadcast_to(np.asarray(activation, dtype=float), l_mt.shape)
@@ -207,7 +348,23 @@ def _quad_batch(params: QuadricepsParams) -> MTUBatch:
 
 
 def isometric_torque_nm(params: QuadricepsParams, knee_flexion_deg, activation=None):
-    """Modelled isometric knee-extension torque (N·m) at knee angles (deg), vectorised."""
+    """Modelled isometric knee-extension torque (N·m) at knee angles (deg), vectorised.
+
+    Parameters
+    ----------
+    params : QuadricepsParams
+        The model.
+    knee_flexion_deg : float or array_like
+        Anatomical knee flexion [deg], flexion positive; shape (n,) or scalar.
+    activation : float or array_like, optional
+        Activation (dimensionless, 0 to 1); default ``params.activation``.
+
+    Returns
+    -------
+    float or numpy.ndarray
+        Knee-extension torque [N·m], the sum over both units of tendon force × moment arm;
+        shape (n,), or a scalar for a scalar angle.
+    """
     knee = np.atleast_1d(np.asarray(knee_flexion_deg, dtype=float))
     act = params.activation if activation is None else activation
     l_mt = mtu_lengths_m(params, knee)                       # (2, n)
@@ -219,8 +376,25 @@ def isometric_torque_nm(params: QuadricepsParams, knee_flexion_deg, activation=N
 
 
 def isometric_curve(params: QuadricepsParams, knee_flexion_deg=(15, 30, 45, 60, 75, 90)) -> pd.DataFrame:
-    """Isometric torque–angle table: ``knee_angle_deg, torque_nm, torque_rel`` (÷ max), and each
-    unit's tendon force and normalised fibre length."""
+    """Isometric torque–angle table, with each unit's tendon force and normalised fibre length.
+
+    ``knee_angle_deg, torque_nm, torque_rel`` (÷ max), at ``params.activation``.
+
+    Parameters
+    ----------
+    params : QuadricepsParams
+        The model.
+    knee_flexion_deg : sequence of float, default (15, 30, 45, 60, 75, 90)
+        Anatomical knee flexion [deg], flexion positive.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per angle: ``knee_angle_deg`` [deg], ``torque_nm`` [N·m], ``torque_rel``
+        (÷ the largest torque of the table), ``moment_arm_m`` [m], ``vastus_force_n`` and
+        ``rectus_force_n`` (tendon forces) [N], ``vastus_fibre_length_norm`` and
+        ``rectus_fibre_length_norm`` (÷ optimal fibre length).
+    """
     knee = np.asarray(knee_flexion_deg, dtype=float)
     l_mt = mtu_lengths_m(params, knee)
     batch = _quad_batch(params).take(np.repeat([0, 1], knee.size))
@@ -241,12 +415,30 @@ def isometric_curve(params: QuadricepsParams, knee_flexion_deg=(15, 30, 45, 60, 
 # ---------------------------------------------------------------------------------------------
 
 def velocity_kernel(batch: MTUBatch) -> Callable:
-    """A lean ``v(l_f, l_mt, activation)`` for the whole batch: the same equations as
-    :func:`mtu_state` (and :func:`~pipeline.muscle.curves.fibre_velocity`), with the constants
-    folded once and the lengthening branch evaluated only when some unit lengthens. This is the
-    right-hand side of the production integrator; a test checks it against :func:`mtu_state`."""
-    from .curves import DELP_TABLE_X, DELP_TABLE_Y, _sarcomere_points
+    """A lean ``v(l_f, l_mt, activation)`` for the whole batch.
 
+    The same equations as :func:`mtu_state` (and :func:`~pipeline.muscle.curves.fibre_velocity`),
+    with the constants folded once and the lengthening branch evaluated only when some unit
+    lengthens. This is the right-hand side of the production integrator; a test checks it
+    against :func:`mtu_state`.
+
+    Parameters
+    ----------
+    batch : MTUBatch
+        The units, n of them.
+
+    Returns
+    -------
+    callable
+        ``v(l_f, l_mt, activation)``: fibre length [m] and muscle–tendon length [m], shape
+        (n,) or (k, n), and activation (dimensionless) → fibre velocity [m/s], lengthening
+        positive, the same shape.
+
+    Raises
+    ------
+    ValueError
+        If ``batch.fl_kind`` is not ``"delp"`` or ``"sarcomere"``.
+    """
     if batch.fl_kind == "delp":
         # Dense uniform table (curves.DELP_TABLE_*, error < 2e-9) with index arithmetic: ~3×
         # cheaper per call than the spline's searchsorted + cubic, and LSODA takes the same
@@ -351,8 +543,9 @@ _FL_SARC = """    if x <= SX[0] or x >= SX[-1]:
 def compile_scalar_rhs(batch: MTUBatch, prologue: str, lmt_exprs: Sequence[str],
                        act_exprs: Sequence[str], namespace: dict | None = None,
                        time_scale=None) -> Callable:
-    """A right-hand side ``rhs(y, t) -> list`` for LSODA, generated as straight-line
-    plain-Python source, one block per unit (the equations of :func:`velocity_kernel`).
+    """A right-hand side ``rhs(y, t) -> list`` for LSODA, generated as plain-Python source.
+
+    Straight-line source, one block per unit (the equations of :func:`velocity_kernel`).
 
     The source depends only on the batch's structure (size, curve, Hill options, the given
     expressions); it is compiled once and cached, and each call binds the units' constants as
@@ -368,11 +561,35 @@ def compile_scalar_rhs(batch: MTUBatch, prologue: str, lmt_exprs: Sequence[str],
     in ``namespace``. ``time_scale`` (n,): as in :func:`integrate_fibres` (``t`` is then the
     normalised time, unit j's real time is ``t * TS[j]``, and its velocity is scaled by
     ``TS[j]``). A test checks the result against :func:`mtu_state`.
+
+    Parameters
+    ----------
+    batch : MTUBatch
+        The units, n of them.
+    prologue : str
+        Python statements run first in ``rhs`` (may use ``t``); may be empty.
+    lmt_exprs : sequence of str
+        n expressions: unit j's muscle–tendon length [m] at time ``t``.
+    act_exprs : sequence of str
+        n expressions: unit j's activation (dimensionless) at time ``t``.
+    namespace : dict, optional
+        Names the expressions use, bound as the function's globals.
+    time_scale : array_like, optional
+        Per-unit time scale [s]; shape (n,). ``t`` is then normalised time, unit j's real time
+        ``t * TS[j]``.
+
+    Returns
+    -------
+    callable
+        ``rhs(y, t) -> list of float``: fibre lengths ``y`` [m], shape (n,), at time ``t`` [s]
+        (or normalised time) → fibre velocities [m/s] (or [m] per unit normalised time), the
+        form :func:`scipy.integrate.odeint` calls; its generated source is ``rhs.source``.
+
+    Raises
+    ------
+    ValueError
+        If ``batch.fl_kind`` is not ``"delp"`` or ``"sarcomere"``.
     """
-    from bisect import bisect_right
-
-    from .curves import _DELP, _sarcomere_points
-
     n = batch.f0.size
     ns = {"sqrt": math.sqrt, "exp": math.exp, "bisect_right": bisect_right, **(namespace or {})}
     if batch.fl_kind == "delp":
@@ -461,6 +678,47 @@ def integrate_fibres(batch: MTUBatch, l_mt_fn: Callable, activation_fn: Callable
     ``l_mt`` and activation (see :func:`compile_scalar_rhs`). With LSODA and at most
     :data:`SCALAR_MAX_UNITS` units the right-hand side is then generated plain-Python code
     instead of the numpy kernel (same equations; ~10× cheaper per call for a few units).
+
+    Parameters
+    ----------
+    batch : MTUBatch
+        The units, n of them.
+    l_mt_fn : callable
+        ``l_mt_fn(t)`` → muscle–tendon length [m], shape (n,); ``t`` [s].
+    activation_fn : callable
+        ``activation_fn(t)`` → activation (dimensionless, 0 to 1), shape (n,) or scalar.
+    t_eval : array_like
+        Output times [s] (normalised time with ``time_scale``), increasing; the first is the
+        start.
+    l_f0 : array_like
+        Fibre lengths at ``t_eval[0]`` [m]; shape (n,).
+    method : {"lsoda", "rk4", "reference"}, default "lsoda"
+        The solver (above).
+    rtol : float, optional
+        Relative tolerance; default 1e-6 (LSODA) or 1e-10 (reference). Not used by RK4.
+    atol : float, optional
+        Absolute tolerance [m]; default 1e-9 (LSODA) or 1e-13 (reference). Not used by RK4.
+    max_step : float, default 0.0
+        Largest step of the adaptive solvers [s] (or normalised time); 0: no limit.
+    time_scale : array_like, optional
+        Per-unit time scale [s]: unit i's real time is ``s·time_scale[i]``; shape (n,).
+    dt : float, default 0.002
+        RK4 step [s] (or normalised time); each output interval is split into whole steps no
+        longer than this.
+    scalar : tuple, optional
+        ``(prologue, lmt_exprs, act_exprs, namespace)`` for :func:`compile_scalar_rhs`.
+
+    Returns
+    -------
+    numpy.ndarray
+        Fibre lengths [m] at ``t_eval``; shape (len(t_eval), n).
+
+    Raises
+    ------
+    RuntimeError
+        If the reference solver fails.
+    ValueError
+        If ``method`` is not one of the three.
     """
     t_eval = np.asarray(t_eval, dtype=float)
     y0 = np.asarray(l_f0, dtype=float)
@@ -502,7 +760,6 @@ def integrate_fibres(batch: MTUBatch, l_mt_fn: Callable, activation_fn: Callable
             out[k] = y
         return out
     if method == "reference":
-        from scipy.sparse import identity
         sol = integrate.solve_ivp(lambda t, y: rhs(y, t), (t_eval[0], t_eval[-1]), y0,
                                   method="Radau", t_eval=t_eval,
                                   rtol=1e-10 if rtol is None else rtol,
@@ -588,6 +845,34 @@ def isokinetic_torque(params, velocities_dps, start_deg=90.0, read_deg=60.0, end
     strengths, slack lengths, moment arms and Hill constants; one force–length curve). All
     contractions of the batch are integrated in one call. A velocity of 0 gives the isometric
     torque at ``read_deg``.
+
+    Parameters
+    ----------
+    params : QuadricepsParams or sequence of QuadricepsParams
+        One model for every contraction, or one per velocity.
+    velocities_dps : float or array_like
+        Knee extension velocity of each contraction [deg/s] (its magnitude is used); shape (n,).
+    start_deg : float or array_like, default 90.0
+        Knee flexion at the start [deg]; scalar or shape (n,).
+    read_deg : float, default 60.0
+        Knee flexion at which the torque is read [deg].
+    end_deg : float, default 0.0
+        Knee flexion at the end of the range [deg].
+    method : {"lsoda", "rk4", "reference"}, default "lsoda"
+        Solver of :func:`integrate_fibres`.
+    rtol, atol : float, optional
+        Solver tolerances (``atol`` [m]); defaults as in :func:`integrate_fibres`.
+
+    Returns
+    -------
+    numpy.ndarray
+        Knee-extension torque at ``read_deg`` [N·m]; shape (n,).
+
+    Raises
+    ------
+    ValueError
+        If ``params`` is a sequence of the wrong length, the models mix force–length curves, or
+        not ``start_deg > read_deg > end_deg`` for a moving contraction.
     """
     vel = np.atleast_1d(np.asarray(velocities_dps, dtype=float))
     plist = _as_list(params, vel.size)
@@ -617,7 +902,23 @@ def isokinetic_torque(params, velocities_dps, start_deg=90.0, read_deg=60.0, end
 
 def isokinetic_curve(params: QuadricepsParams, velocities_dps=(0, 10, 30, 60, 90, 120, 240),
                      start_deg=90.0, read_deg=60.0, method="lsoda") -> pd.DataFrame:
-    """Torque–velocity table at ``read_deg``: ``velocity_dps, torque_nm, torque_rel`` (÷ isometric)."""
+    """Torque–velocity table at ``read_deg``: ``velocity_dps, torque_nm, torque_rel`` (÷ isometric).
+
+    Parameters
+    ----------
+    params : QuadricepsParams
+        The model.
+    velocities_dps : sequence of float, default (0, 10, 30, 60, 90, 120, 240)
+        Knee extension velocities [deg/s]; 0 is isometric.
+    start_deg, read_deg, method
+        As for :func:`isokinetic_torque`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per velocity: ``velocity_dps`` [deg/s], ``torque_nm`` [N·m] and ``torque_rel``
+        (÷ the isometric torque at ``read_deg``).
+    """
     vel = np.asarray(velocities_dps, dtype=float)
     torque = isokinetic_torque(params, vel, start_deg, read_deg, method=method)
     iso = isometric_torque_nm(params, read_deg)
@@ -633,6 +934,40 @@ def isokinetic_contraction(params: QuadricepsParams, velocity_dps: float, start_
     starts both fibres at optimum length as 003 §4.2.2 does (then discard the first ~0.1 s).
     Columns: ``time_s, knee_angle_deg, torque_nm``, per unit ``*_tendon_force_n``,
     ``*_fibre_length_m``, ``*_fibre_velocity_mps``.
+
+    Parameters
+    ----------
+    params : QuadricepsParams
+        The model.
+    velocity_dps : float
+        Knee extension velocity [deg/s] (its magnitude is used).
+    start_deg : float, default 90.0
+        Knee flexion at the start [deg].
+    end_deg : float, default 0.0
+        Knee flexion at the end of the range, held there after [deg].
+    duration_s : float, default 1.0
+        Length of the time course [s].
+    sample_hz : float, default 1000.0
+        Output sampling rate [Hz].
+    method : {"lsoda", "rk4", "reference"}, default "lsoda"
+        Solver of :func:`integrate_fibres`.
+    initial : {"equilibrium", "optimal"}, default "equilibrium"
+        Initial fibre lengths.
+    **solver
+        Further keyword arguments of :func:`integrate_fibres` (``rtol``, ``atol``,
+        ``max_step``, ``dt``, ...).
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per sample: ``time_s`` [s], ``knee_angle_deg`` [deg], ``torque_nm`` [N·m], and
+        per unit (by name: ``vastus``, ``rectus_femoris``) ``*_tendon_force_n`` [N],
+        ``*_fibre_length_m`` [m], ``*_fibre_velocity_mps`` [m/s, lengthening positive].
+
+    Raises
+    ------
+    ValueError
+        If ``initial`` is neither ``"equilibrium"`` nor ``"optimal"``.
     """
     batch, knee_deg, l_mt, act, arm = _isokinetic_setup([params], [velocity_dps], [start_deg], end_deg)
     t = np.arange(0.0, duration_s + 0.5 / sample_hz, 1.0 / sample_hz)
@@ -669,6 +1004,37 @@ def isokinetic_batch(params, velocities_dps, duration_s=1.0, start_deg=90.0, end
     ``params``: one :class:`QuadricepsParams` or one per contraction. Returns a long table:
     ``contraction, time_s, knee_angle_deg, torque_nm, vastus_force_n, rectus_force_n`` with
     ``n_out`` samples per phase (real times differ between contractions).
+
+    Parameters
+    ----------
+    params : QuadricepsParams or sequence of QuadricepsParams
+        One model for every contraction, or one per contraction.
+    velocities_dps : float or array_like
+        Knee extension velocity of each contraction [deg/s], non-zero (magnitude used);
+        shape (n,).
+    duration_s : float, default 1.0
+        Length of every contraction, movement plus hold [s].
+    start_deg : float or array_like, default 90.0
+        Knee flexion where each contraction starts [deg]; scalar or shape (n,).
+    end_deg : float, default 0.0
+        Knee flexion where the movement stops and is held [deg].
+    n_out : int, default 51
+        Output samples per phase, evenly spaced in normalised time.
+    method, rtol, atol
+        As for :func:`isokinetic_torque`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Sorted by ``contraction`` (index into ``velocities_dps``) then ``time_s`` [s]:
+        ``knee_angle_deg`` [deg], ``torque_nm`` [N·m], ``vastus_force_n`` and
+        ``rectus_force_n`` (tendon forces) [N].
+
+    Raises
+    ------
+    ValueError
+        If a velocity is 0, ``params`` is a sequence of the wrong length, or the models mix
+        force–length curves.
     """
     vel = np.abs(np.atleast_1d(np.asarray(velocities_dps, dtype=float)))
     if np.any(vel <= 0):

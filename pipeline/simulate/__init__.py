@@ -7,8 +7,51 @@ recordings (raw-formats §1–6), and ``truth/`` with one Parquet table per reco
 Each subject and protocol draws from its own random stream,
 ``SeedSequence([seed, subject_index, protocol])``, so the same seed always gives the same bytes and
 adding a subject does not change the others.
-"""
 
+Layout: :mod:`.common` (transducers, A/D counts, calibration tables, trials.csv rows; the raw files
+are written by :func:`pipeline.io.write_ads` and :func:`pipeline.io.write_c1`, beside their
+readers), :mod:`.biodex` (the three Biodex sessions) and :mod:`.cycling` (the three FES-cycling
+sessions), each a package split by subsystem (its docstring lists the modules). The simulator
+imports only :mod:`pipeline.io` and the muscle-model library :mod:`pipeline.muscle`, never a stage.
+
+Truth helpers kept as the simulator's own copies
+------------------------------------------------
+The truth is what the pipeline's results are validated against, so every helper that turns the
+noise-free signals into a truth value is the simulator's own, written from the seed's definition,
+not imported from the code it checks: a shared helper would put the same mistake on both sides of
+``nmes validate`` and hide it. They are:
+
+* :func:`.biodex.truth.isometric_timing_parameters` and :func:`.biodex.truth.stim_samples` — the
+  Biodex timing of 003 Table 4.3.6.1 (rest, stimulation on/off, torque on, 50 %/95 % up and down,
+  torque declined) on the noise-free torque; the stage's own is
+  :func:`pipeline.biodex.isometric.timing_parameters` with
+  :func:`pipeline.biodex.events.stimulation_events`.
+* :func:`.biodex.truth.reference_window` and :func:`.biodex.truth.reference_angle_parameters` —
+  the 60° ± 0.5° extension window and the stimulation lead of 003 §4.3.7, from the dynamometer's
+  exact motion; the stage's own is :func:`pipeline.biodex.isokinetic.reference_samples`, on the
+  measured angle.
+* :func:`.biodex.measurement.r_squared` and the R² in :func:`.cycling.calibration._add_calibration`
+  (``np.corrcoef``) — the calibration R² behind the deliberately poor calibrations; the reader
+  fits with ``scipy.stats.linregress`` (:func:`pipeline.io.calibration.fit_line`).
+* :func:`.cycling.truth._circ_mean_deg` — the circular mean of the bursts' true crank angles
+  (``stim_on_true_deg``, ``stim_off_true_deg``); the pipeline's is
+  :func:`pipeline.signal.circular_mean_deg`.
+* :func:`.cycling.truth._tdc_times` — the true crank's TDC crossings (Newton-refined on the
+  closed-form angle) that bound the six revolutions of the true ``mean_power_w``; the stage counts
+  revolutions on the measured crank (:func:`pipeline.cycling.kinetics.revolution_window`).
+* :func:`.cycling.truth.power_revolutions` — the true mean power (trapezoid over ~1.2 ms steps of
+  the exact crank motion) and the 2° net-torque profile; the stage's are built from the measured
+  pedal forces (:func:`pipeline.cycling.kinetics.binned_mean`).
+* :func:`.cycling.clocks.true_crank_angle_deg` — the closed form of the crank motion the
+  recordings were generated from; only validation reads it (to compare the stage's synchronised
+  crank angle with it), the stage reconstructs the angle from Computer 1's counts.
+
+The generators themselves may use the model library: the default Biodex torque generator
+(:mod:`.biodex.model_torque`) and the cycling Hill generator (:mod:`.cycling.hill`) use
+:mod:`pipeline.muscle`, so that simulated studies are consistent with the model the pipeline
+compares against; the activation dynamics (003 Eq. 4.2.2.4) are solved in closed form here
+(:func:`.biodex.torque_generator.activation`, :func:`.cycling.muscles.activation`).
+"""
 from __future__ import annotations
 
 import json
@@ -18,7 +61,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from . import biodex, cycling
 from .common import TRIAL_COLUMNS, SimOutput, SubjectSpec
+
+__all__ = ["simulate_study", "make_subjects", "protocol_rng", "SCALES", "DEFAULT_SUBJECTS",
+           "PROTOCOL_SUBJECTS", "PROTOCOL_BIODEX", "PROTOCOL_CYCLING", "SESSION_ORDER", "biodex",
+           "cycling"]
 
 SCALES = ("small", "full")
 DEFAULT_SUBJECTS = {"small": 2, "full": 7}
@@ -104,8 +152,6 @@ def simulate_study(out_dir: Path, n_subjects: int | None = None, seed: int = 0,
     packets, stalls, calibration errors and quantisation are unchanged. ``passive_drift_scale``
     likewise multiplies the cyclists' trial-to-trial passive drift (the subject moving in the
     chair, 003 §4.4.3). Both at 0 give an idealised study that isolates the pipeline's own error."""
-    from . import biodex, cycling  # imported here: they import this package's common module
-
     if scale not in SCALES:
         raise ValueError(f"scale must be one of {SCALES}, not {scale!r}")
     n_subjects = DEFAULT_SUBJECTS[scale] if n_subjects is None else int(n_subjects)

@@ -1,25 +1,25 @@
-"""Shared pieces of the study simulator: transducers, A/D conversion and the raw-file writers.
+"""The simulator's shared pieces: transducers, A/D conversion, calibration tables, trials.csv.
 
-Everything here writes exactly the formats of ``docs/raw-formats.md`` (§2 ADS export,
-§3 calibration table, §6 Computer 1 log), so that the readers in :mod:`pipeline.io` are exercised
-on files that look like the lab's. The session-specific physiology lives in
-:mod:`pipeline.simulate.biodex` and :mod:`pipeline.simulate.cycling`.
+The raw files are written by the writers beside their readers, :func:`pipeline.io.write_ads`
+(raw-formats §2) and :func:`pipeline.io.write_c1` (§6); the calibration table (§3) is written
+here, so that the readers in :mod:`pipeline.io` are exercised on files that look like the lab's.
+The session-specific physiology lives in :mod:`pipeline.simulate.biodex` and
+:mod:`pipeline.simulate.cycling`.
 """
 
 from __future__ import annotations
 
-import gzip
-import io
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
-import pyarrow.csv as pacsv
 
-ADC_BITS = 12
-ADC_RANGE_V = (-10.0, 10.0)
+from ..io.ads import ADC_BITS, ADC_RANGE_V     # the lab's converter: 12 bits, -10 ... 10 V
+
+__all__ = ["ADC_BITS", "ADC_RANGE_V", "TRIAL_COLUMNS", "Transducer", "volts_to_counts",
+           "values_to_counts", "CalibrationTable", "SubjectSpec", "SimOutput", "trial_row",
+           "ads_name", "calibration_name"]
 
 #: Columns of trials.csv in the order the simulator writes them (raw-formats §4); extras follow.
 TRIAL_COLUMNS = [
@@ -58,84 +58,6 @@ def values_to_counts(values, transducer: Transducer | None, bits: int = ADC_BITS
     """Physical values through a transducer to A/D counts (``None``: values already in volts)."""
     volts = values if transducer is None else transducer.to_reading(values)
     return volts_to_counts(volts, bits, range_v)
-
-
-def _open_text_for_write(path: Path, compress: bool):
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if compress:
-        # mtime=0 and no file name in the gzip header: same inputs, same bytes. Level 6 is 3×
-        # faster than 9 on these files for 4 % more bytes.
-        raw = open(path, "wb")
-        gz = gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0, compresslevel=6)
-        return raw, gz
-    raw = open(path, "wb")
-    return raw, raw
-
-
-def _write_bytes(path: Path, payload: bytes, compress: bool) -> None:
-    raw, stream = _open_text_for_write(path, compress)
-    try:
-        stream.write(payload)
-    finally:
-        if stream is not raw:
-            stream.close()
-        raw.close()
-
-
-def _table_text(columns: dict[str, np.ndarray], delimiter: str) -> bytes:
-    """Rows of the given columns as delimited text, no header, via pyarrow (no Python row loop)."""
-    table = pa.table({k: pa.array(v) for k, v in columns.items()})
-    sink = io.BytesIO()
-    pacsv.write_csv(table, sink, pacsv.WriteOptions(include_header=False, delimiter=delimiter,
-                                                     quoting_style="none"))
-    return sink.getvalue()
-
-
-def write_ads(path: Path, header: dict, channels: list[str], counts: np.ndarray,
-              compress: bool = True) -> Path:
-    """Write an ADS ASCII export (raw-formats §2).
-
-    ``header`` holds the metadata keys (subject, session, trial, rate_hz, time0_s, ...); ``adc_bits``,
-    ``adc_range_v`` and ``channels`` are added here. ``counts`` is (n_samples, n_channels) integers.
-    """
-    counts = np.asarray(counts)
-    if counts.ndim != 2 or counts.shape[1] != len(channels):
-        raise ValueError(f"counts shape {counts.shape} does not match {len(channels)} channels")
-    meta = {"subject": header.get("subject"), "session": header.get("session"),
-            "trial": header.get("trial")}
-    meta.update(header)
-    meta["adc_bits"] = ADC_BITS
-    meta["adc_range_v"] = f"{ADC_RANGE_V[0]:g} {ADC_RANGE_V[1]:g}"
-    meta["channels"] = " ".join(channels)
-    lines = ["; ADS ASCII"]
-    for key, value in meta.items():
-        if value is None:
-            continue
-        if isinstance(value, float):
-            value = f"{value:.6f}" if key == "time0_s" else f"{value:g}"
-        lines.append(f"; {key}: {value}")
-    head = ("\n".join(lines) + "\n").encode()
-    body = _table_text({c: counts[:, i].astype(np.int64) for i, c in enumerate(channels)}, " ")
-    _write_bytes(path, head + body, compress)
-    return path
-
-
-def write_c1(path: Path, subject: str, trial: int, time_ms: np.ndarray,
-             columns: dict[str, np.ndarray], compress: bool = True) -> Path:
-    """Write a Computer 1 MOTOmed log (raw-formats §6).
-
-    ``columns`` holds crank, velocity, motor_current (raw integer counts) and stim_q, stim_h,
-    stim_g (0/1), in that order. ``time_ms`` is written with one decimal, as LabVIEW does.
-    """
-    head = f"# MOTOmed log\n# subject\t{subject}\n# trial\t{trial}\n"
-    names = ["time_ms", *columns]
-    head += "\t".join(names) + "\n"
-    time_text = np.char.mod("%.1f", np.asarray(time_ms, dtype=float))
-    data = {"time_ms": time_text}
-    data.update({k: np.asarray(v).astype(np.int64) for k, v in columns.items()})
-    body = _table_text(data, "\t")
-    _write_bytes(path, head.encode() + body, compress)
-    return path
 
 
 @dataclass

@@ -4,3 +4,12 @@ regression (:mod:`.regression`), peak firing angles with their uncertainty (:mod
 model–measurement agreement (:mod:`.agreement`); the stage in :mod:`.stage`, ``nmes stats`` in
 :mod:`.commands`, the report section in :mod:`.report`. docs/methods.md §7 describes every
 output column and setting."""
+
+from ..registry import Stage, register
+from . import commands, report, stage
+
+STAGE = register(Stage(
+    name="stats", run=stage.run, optional=stage.INPUTS, provides=stage.TABLES,
+    settings=("stats",), finish=stage.write_stats_json, report=(report.stats_section,),
+    commands=(commands.stats,),
+    summary="repeated-measures ANOVAs, regressions, peak firing angles, model agreement"))

@@ -34,7 +34,10 @@ from scipy import stats
 
 from ..inference import MIN_RESIDUAL_DF, MODEL_RTOL, SUBJECT, spread_is_noise, t_report
 
-PROFILE_TABLES = ("model_cycling_profiles", "models_cycling_profiles", "model_profiles")
+__all__ = ["AGREEMENT_COLUMNS", "KEYS", "PROFILE_TABLES", "TEST_COLUMNS", "agreement",
+           "modelled_profiles", "representative_levels", "variant_tests"]
+
+PROFILE_TABLES = ("model_cycling_profiles",)
 KEYS = ["trial_id", "subject", "session", "trial", "muscle", "onset_deg", "offset_deg"]
 AGREEMENT_COLUMNS = [*KEYS, "variant", "n_bins", "pearson_r", "rms_nm", "mean_sq_diff_nm2",
                      "status"]

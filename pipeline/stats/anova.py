@@ -40,6 +40,9 @@ import pingouin as pg
 from ..inference import (MIN_RESIDUAL_DF, SUBJECT, f_report, noise_floor, spread_is_noise,
                         t_report)
 
+__all__ = ["ANOVA_COLUMNS", "CONTRAST_COLUMNS", "EXCLUSION_COLUMNS", "complete_cases", "contrasts",
+           "level_label", "rm_anova"]
+
 ANOVA_COLUMNS = [
     "analysis", "dv", "factor", "levels", "n_levels", "unit", "n_units", "n_subjects",
     "n_excluded", "excluded_subjects", "status", "reason", "message", "report", "F", "df1",

@@ -7,22 +7,24 @@ from its study.toml (a ``[stats]`` section when the study module has one).
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import click
 
-INPUT_TABLES = ("biodex_isokinetic", "biodex_fatigue", "biodex_contractions", "cycling_trials",
-                "cycling_profiles", "model_cycling_profiles", "models_cycling_profiles",
-                "model_profiles")
+from ..runner import rewrite_stage_tables
+from ..study import load_usable_study
+from ..tables import check_output_folder, read_table, write_json
+from .settings import from_study
+from .stage import INPUTS, compute, stats_json
+
+__all__ = ["run_on_processed", "stats"]
+
 
 
 def run_on_processed(processed: Path, settings=None) -> dict:
     """Recompute and write the stats tables in ``processed`` (one study's folder)."""
-    from ..runner import rewrite_stage_tables
-    from ..tables import read_table, write_json
-    from .stage import compute, stats_json
-
-    tables = {n: t for n in INPUT_TABLES if (t := read_table(processed, n)) is not None}
+    tables = {n: t for n in INPUTS if (t := read_table(processed, n)) is not None}
     out = compute(tables, settings)
     rewrite_stage_tables(processed, "stats", out)
     out.pop("qa")
@@ -33,10 +35,6 @@ def run_on_processed(processed: Path, settings=None) -> dict:
 def _record_stats_settings(processed: Path, study) -> None:
     """settings.json says what made each table: its ``[stats]`` becomes the study's current one;
     other sections that changed since the run are named (they need `nmes run`)."""
-    import json
-
-    from ..tables import write_json
-
     path = processed / "settings.json"
     recorded = json.loads(path.read_text()) if path.is_file() else {}
     current = study.settings.as_dict()
@@ -58,15 +56,10 @@ def _record_stats_settings(processed: Path, study) -> None:
               help="Folder of processed tables (a subfolder per study).")
 def stats(study_dir: Path, processed_root: Path):
     """Run the statistics stage on the processed tables of STUDY_DIR (default raw/example)."""
-    from ..cli import _load_or_exit  # the same messages and exit status as `nmes run`
-    from .settings import from_study
-
-    study = _load_or_exit(study_dir)
+    study = load_usable_study(study_dir)  # the same messages and exit status as `nmes run`
     processed = Path(processed_root) / study.name
     if not (processed / "inventory.parquet").is_file():
         raise click.UsageError(f"{processed} has no tables: run `nmes run {study_dir}` first")
-    from ..tables import check_output_folder
-
     check_output_folder(processed, "processed")  # only a folder nmes owns: else UserError, exit 2
     _record_stats_settings(processed, study)
     out = run_on_processed(processed, from_study(study))

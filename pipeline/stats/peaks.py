@@ -52,6 +52,10 @@ import pandas as pd
 from scipy import optimize, stats
 
 from ..inference import MIN_RESIDUAL_DF, SUBJECT
+from ..signal import circular_mean_deg
+
+__all__ = ["MIN_BOOTSTRAP_SUBJECTS", "PEAK_COLUMNS", "POINT_COLUMNS", "TERM_COLUMNS",
+           "bootstrap_peak", "fit_eq_4443", "peak_and_errors", "peak_regression", "unwrap_deg"]
 
 PEAK_COLUMNS = [
     "muscle", "sweep", "scope", "group", "form", "angle_source", "status", "message", "n_trials",
@@ -68,11 +72,6 @@ TERM_COLUMNS = ["muscle", "sweep", "scope", "group", "subject", "session", "n_tr
 MIN_BOOTSTRAP_SUBJECTS = 3
 POINT_COLUMNS = ["muscle", "sweep", "trial_id", "subject", "session", "group", "trial",
                  "angle_deg", "angle_raw_deg", "power_w", "fitted_w", "adjusted_w"]
-
-
-def circular_mean_deg(deg) -> float:
-    r = np.deg2rad(np.asarray(deg, dtype=float))
-    return float(np.rad2deg(np.arctan2(np.sin(r).mean(), np.cos(r).mean())) % 360.0)
 
 
 def unwrap_deg(deg, centre: float | None = None) -> tuple[np.ndarray, float]:

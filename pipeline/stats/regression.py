@@ -36,6 +36,9 @@ from scipy import stats
 
 from ..inference import MIN_RESIDUAL_DF, SUBJECT, f_report, spread_is_noise, t_report
 
+__all__ = ["FORMS", "MODEL_COLUMNS", "PREDICTORS", "STEP_COLUMNS", "THESIS_NOTE",
+           "forward_stepwise"]
+
 PREDICTORS = ("knee_angle_deg", "knee_angle_sq", "max_torque_nm")
 FORMS = ("subject", "thesis")
 STEP_COLUMNS = ["dv", "form", "unit", "n_units", "step", "predictor", "abs_r", "r", "entered",

@@ -9,7 +9,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from ..report import Tables, figure_html, table_html
+from ..render import Tables, figure_html, table_html
+from .stage import agreement_summary
+
+__all__ = ["AGREEMENT_TEST_SHOWN", "ANOVA_SHOWN", "CONTRAST_SHOWN", "PEAK_SHOWN",
+           "REGRESSION_SHOWN", "peak_figure", "stats_section"]
 
 # the APA ``report`` string carries F, df, ε, p and the effect sizes; the tables under
 # processed/ have every number
@@ -124,8 +128,6 @@ def stats_section(tables: Tables) -> str | None:
                            "se_delta_deg", "ci_low_deg", "ci_high_deg"])))
     agree = tables.get("stats_agreement")
     if agree is not None and len(agree):
-        from .stage import agreement_summary
-
         parts.append("<h3>Model against measurement (crank torque)</h3>"
                      + table_html(agreement_summary(agree)))
         tests = tables.get("stats_agreement_tests")

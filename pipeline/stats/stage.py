@@ -32,7 +32,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..runner import Context, Stage, qa_rows
+from ..qa import check, qa_rows, where_study
+from ..runner import Context
+from ..tables import write_json
 from . import agreement as agr
 from .anova import ANOVA_COLUMNS, CONTRAST_COLUMNS, EXCLUSION_COLUMNS, contrasts, rm_anova
 from .peaks import PEAK_COLUMNS, POINT_COLUMNS, TERM_COLUMNS, peak_regression
@@ -46,16 +48,20 @@ FATIGUE_VARIABLES = ("net_torque_nm", "rise_delay_ms", "rt50_ms", "rt95_ms", "rr
 REGRESSION_VARIABLES = FATIGUE_VARIABLES
 MUSCLES = ("quadriceps", "hamstrings", "gluteals")
 SWEEPS = ("onset", "offset")
+#: The tables the statistics read when present (003 §4.3.8, §4.4.4).
+INPUTS = ("biodex_isokinetic", "biodex_fatigue", "biodex_contractions", "cycling_trials",
+          "cycling_profiles", "model_cycling_profiles")
 TABLES = ("stats_anova", "stats_contrasts", "stats_exclusions", "stats_regression",
           "stats_regression_steps", "stats_peak_angles", "stats_peak_terms", "stats_peak_points",
           "stats_agreement", "stats_agreement_tests")
+#: where every QA row of this stage is: the study as a whole, with the analysis named in
+#: ``trial_id`` (e.g. ``stats/anova/fatigue``)
+STUDY_WIDE = where_study("stats")
 
-
-def _qa(rows: list, key: str, check: str, status: str, message: str, value=math.nan,
-        limit=math.nan) -> None:
-    rows.append({"trial_id": key, "subject": "", "session": "", "trial": np.nan,
-                 "stage": "stats", "check": check, "status": status, "value": value,
-                 "limit": limit, "message": message})
+__all__ = ["FATIGUE_VARIABLES", "INPUTS", "MUSCLES", "REGRESSION_VARIABLES", "STUDY_WIDE",
+           "SWEEPS", "TABLES", "agreement_summary", "biodex_anovas", "compute", "model_anovas",
+           "peak_angles", "peak_data", "regression_data", "regressions", "run", "stats_json",
+           "write_stats_json"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -77,8 +83,9 @@ def biodex_anovas(tables, s: StatsSettings, qa: list):
     rows, cons, excs = [], [], []
     iso = tables.get("biodex_isokinetic")
     if iso is None or iso.empty:
-        _qa(qa, "stats/anova/velocity", "anova_input", "warn",
-            "biodex_isokinetic is missing: the velocity ANOVAs are not computed")
+        qa.append(check(STUDY_WIDE | {"trial_id": "stats/anova/velocity"}, "anova_input", "warn",
+                        message="biodex_isokinetic is missing: the velocity ANOVAs are not "
+                                "computed"))
     else:
         v = pd.to_numeric(iso["velocity_dps"], errors="coerce")
         levels = sorted(float(x) for x in v.dropna().unique())
@@ -95,8 +102,8 @@ def biodex_anovas(tables, s: StatsSettings, qa: list):
             rows.append(out[0]); cons.append(out[1]); excs += out[2]
     fat = tables.get("biodex_fatigue")
     if fat is None or fat.empty:
-        _qa(qa, "stats/anova/fatigue", "anova_input", "warn",
-            "biodex_fatigue is missing: the fatigue ANOVAs are not computed")
+        qa.append(check(STUDY_WIDE | {"trial_id": "stats/anova/fatigue"}, "anova_input", "warn",
+                        message="biodex_fatigue is missing: the fatigue ANOVAs are not computed"))
     else:
         order = fat.sort_values("point").drop_duplicates("point")
         labels = [str(x) for x in order["fatigue_point"]] if "fatigue_point" in fat.columns \
@@ -152,8 +159,9 @@ def regressions(tables, s: StatsSettings, qa: list):
     the default) and as in the thesis (trial-level OLS)."""
     con = tables.get("biodex_contractions")
     if con is None or con.empty or "knee_angle_deg" not in con.columns:
-        _qa(qa, "stats/regression", "regression_input", "warn",
-            "biodex_contractions is missing: the stepwise regressions are not computed")
+        qa.append(check(STUDY_WIDE | {"trial_id": "stats/regression"}, "regression_input", "warn",
+                        message="biodex_contractions is missing: the stepwise regressions are "
+                                "not computed"))
         return (pd.DataFrame(columns=[*STEP_COLUMNS, "headline"]),
                 pd.DataFrame(columns=[*MODEL_COLUMNS, "headline"]))
     data = regression_data(con)
@@ -170,9 +178,11 @@ def regressions(tables, s: StatsSettings, qa: list):
             status = mo["status"].iloc[0]
             if form == headline and status != "ok":
                 reason = mo["reason"].iloc[0]
-                _qa(qa, f"stats/regression/{dv}", "regression_outcome",
-                    "pass" if status.startswith("no predictor") else "warn",
-                    f"{dv} ({form} form): {status}" + (f" — {reason}" if reason else ""))
+                qa.append(check(STUDY_WIDE | {"trial_id": f"stats/regression/{dv}"},
+                                "regression_outcome",
+                                "pass" if status.startswith("no predictor") else "warn",
+                                message=f"{dv} ({form} form): {status}"
+                                + (f" — {reason}" if reason else "")))
     return (pd.concat(steps, ignore_index=True) if steps else
             pd.DataFrame(columns=[*STEP_COLUMNS, "headline"]),
             pd.concat(models, ignore_index=True) if models else
@@ -221,16 +231,18 @@ def peak_angles(tables, s: StatsSettings, qa: list):
                else "cycling_trials has no sweep column (written before nmes inferred sweeps: "
                     "run `nmes run` again)" if "sweep" not in trials.columns
                else "no cycling trial has a mean power")
-        _qa(qa, "stats/peaks", "peak_input", "warn", f"{why}: no peak firing angles")
+        qa.append(check(STUDY_WIDE | {"trial_id": "stats/peaks"}, "peak_input", "warn",
+                        message=f"{why}: no peak firing angles"))
         return (pd.DataFrame(columns=PEAK_COLUMNS), pd.DataFrame(columns=TERM_COLUMNS),
                 pd.DataFrame(columns=POINT_COLUMNS))
     for i, muscle in enumerate(MUSCLES):
         for j, sweep in enumerate(SWEEPS):
             data, dropped = peak_data(trials, muscle, sweep, s.angle_source)
-            key = f"stats/peaks/{muscle}/{sweep}"
+            analysis = STUDY_WIDE | {"trial_id": f"stats/peaks/{muscle}/{sweep}"}
             if dropped:
-                _qa(qa, key, "peak_input", "warn", f"{dropped} {muscle} {sweep}-sweep trial(s) "
-                    f"without a {s.angle_source} firing angle or power are left out", dropped)
+                qa.append(check(analysis, "peak_input", "warn", dropped,
+                                message=f"{dropped} {muscle} {sweep}-sweep trial(s) without a "
+                                        f"{s.angle_source} firing angle or power are left out"))
             if data.empty:
                 continue
             row, tm, pts = peak_regression(
@@ -241,13 +253,16 @@ def peak_angles(tables, s: StatsSettings, qa: list):
                 count_from=s.trial_count_from)
             rows.append(row); terms += tm; points.append(pts)
             if row["status"] != "peak":
-                _qa(qa, key, "peak_angle", "warn", f"{muscle} {sweep} (pooled): {row['status']}"
-                    + (f" — {row['message']}" if row["message"] else ""))
+                qa.append(check(analysis, "peak_angle", "warn",
+                                message=f"{muscle} {sweep} (pooled): {row['status']}"
+                                + (f" — {row['message']}" if row["message"] else "")))
             n_fixed = sum(not t_["fatigue_fitted"] for t_ in tm)
             if n_fixed:
-                _qa(qa, key, "peak_fatigue_term", "warn",
-                    f"{n_fixed} subject-day(s) with fewer than {s.min_trials_for_fatigue} trials: "
-                    "fatigue constant d_i fixed at 0", n_fixed, s.min_trials_for_fatigue)
+                qa.append(check(analysis, "peak_fatigue_term", "warn", n_fixed,
+                                s.min_trials_for_fatigue,
+                                f"{n_fixed} subject-day(s) with fewer than "
+                                f"{s.min_trials_for_fatigue} trials: fatigue constant d_i fixed "
+                                "at 0"))
             centre = row["unwrap_centre_deg"]
             for group, g in data.groupby("group", sort=True):
                 r, tm2, _ = peak_regression(
@@ -275,8 +290,9 @@ def compute(tables, settings: StatsSettings | None = None) -> dict[str, pd.DataF
     if long is None:
         agree = pd.DataFrame(columns=agr.AGREEMENT_COLUMNS)
         tests = pd.DataFrame(columns=agr.TEST_COLUMNS)
-        _qa(qa, "stats/agreement", "agreement_input", "warn",
-            f"model agreement and the model-performance ANOVAs skipped: {why}")
+        qa.append(check(STUDY_WIDE | {"trial_id": "stats/agreement"}, "agreement_input", "warn",
+                        message=f"model agreement and the model-performance ANOVAs skipped: "
+                                f"{why}"))
     else:
         agree = agr.agreement(long)
         tests = agr.variant_tests(long, s.alpha)
@@ -284,20 +300,22 @@ def compute(tables, settings: StatsSettings | None = None) -> dict[str, pd.DataF
         rows += r2; cons += c2; excs += e2
     anova = pd.DataFrame(rows, columns=ANOVA_COLUMNS)
     for _, r in anova.iterrows():
-        key = f"stats/anova/{r['analysis']}/{r['dv']}"
+        analysis = STUDY_WIDE | {"trial_id": f"stats/anova/{r['analysis']}/{r['dv']}"}
         if r["status"] != "ok":
-            _qa(qa, key, "anova", "warn", f"{r['analysis']} ({r['dv']}): {r['status']} — "
-                f"{r['reason']}")
+            qa.append(check(analysis, "anova", "warn", message=f"{r['analysis']} ({r['dv']}): "
+                                                               f"{r['status']} — {r['reason']}"))
         elif r["sphericity_violated"] or not r["sphericity_testable"]:
             why = "Mauchly's test rejects sphericity" if r["sphericity_violated"] else \
                 f"Mauchly's test {r['mauchly_status']}"
-            _qa(qa, key, "sphericity", "warn",
-                f"{r['analysis']} ({r['dv']}): Greenhouse–Geisser corrected p used ({why}), "
-                f"ε = {r['eps_gg']:.3f}", r["mauchly_p"], s.sphericity_alpha)
+            qa.append(check(analysis, "sphericity", "warn", r["mauchly_p"], s.sphericity_alpha,
+                            f"{r['analysis']} ({r['dv']}): Greenhouse–Geisser corrected p used "
+                            f"({why}), ε = {r['eps_gg']:.3f}"))
     exclusions = pd.DataFrame(excs, columns=EXCLUSION_COLUMNS)
     for _, e in exclusions.iterrows():
-        _qa(qa, f"stats/anova/{e['analysis']}/{e['dv']}", "listwise_exclusion", "warn",
-            f"{e['subject']} left out of {e['analysis']} ({e['dv']}): {e['reason']}")
+        qa.append(check(STUDY_WIDE | {"trial_id": f"stats/anova/{e['analysis']}/{e['dv']}"},
+                        "listwise_exclusion", "warn",
+                        message=f"{e['subject']} left out of {e['analysis']} ({e['dv']}): "
+                                f"{e['reason']}"))
     steps, models = regressions(tables, s, qa)
     peaks, terms, points = peak_angles(tables, s, qa)
     return {
@@ -322,12 +340,9 @@ def run(ctx: Context) -> dict[str, pd.DataFrame]:
 
 def write_stats_json(ctx, out_dir) -> None:
     """``stats.json``: every number the report quotes (issue 6 item 5)."""
-    from ..tables import write_json
-
     write_json(Path(out_dir) / "stats.json", stats_json(ctx.tables, ctx.study.settings.stats))
 
 
-STAGE = Stage(name="stats", requires=(), provides=TABLES, run=run, finish=write_stats_json)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -8,7 +8,7 @@ Tables written:
   channel decimated to at most :data:`PREVIEW_POINTS` points (long format), so that the report can
   draw raw signals while reading only ``processed/``.
 * ``qa`` rows — read failures, calibration R² against the lab's floors, A/D saturation,
-  recordings that look cut short (:func:`pipeline.qa.duration_checks`).
+  recordings that look cut short (:mod:`.checks`).
 """
 
 from __future__ import annotations
@@ -16,16 +16,14 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from . import qa
-from .io import RawFormatError
-from .runner import Context, Stage, carry_trial_columns, qa_rows
+from ..io import RawFormatError
+from ..qa import check, qa_rows, where, where_session
+from ..runner import Context, carry_trial_columns
+from .checks import STAGE, calibration_checks, duration_checks, saturation_checks
+
+__all__ = ["PREVIEW_POINTS", "run"]
 
 PREVIEW_POINTS = 1500
-
-
-def _where(trial: pd.Series) -> dict:
-    return {"trial_id": trial["trial_id"], "subject": trial["subject"],
-            "session": trial["session"], "trial": trial["trial"], "stage": "read"}
 
 
 def _relative(ctx: Context, path) -> str:
@@ -53,7 +51,7 @@ def run(ctx: Context) -> dict[str, pd.DataFrame]:
     previewed: set[tuple[str, str]] = set()
     checked_calibrations: set = set()
     for trial in ctx.iterate(study.trials, "Reading trials"):
-        where = _where(trial)
+        at = where(trial, STAGE)
         row = {"trial_id": trial["trial_id"], "subject": trial["subject"],
                "session": trial["session"], "trial": trial["trial"],
                "file": trial["file"], "file_c1": trial["file_c1"],
@@ -61,7 +59,7 @@ def run(ctx: Context) -> dict[str, pd.DataFrame]:
         if not trial["valid"]:
             message = "; ".join(p.message for p in study.trial_problems(trial["trial_id"]))
             row.update(read_status="invalid", error=message)
-            qa_list.append({**where, "check": "trial_row", "status": "fail", "message": message})
+            qa_list.append(check(at, "trial_row", "fail", message=message))
             rows.append(row)
             continue
         try:
@@ -72,7 +70,7 @@ def run(ctx: Context) -> dict[str, pd.DataFrame]:
             message = str(exc).replace(str(exc.path), str(shown), 1)
             ctx.report_failure(trial["trial_id"], message)
             row.update(read_status="failed", error=message)
-            qa_list.append({**where, "check": "read", "status": "fail", "message": message})
+            qa_list.append(check(at, "read", "fail", message=message))
             rows.append(row)
             continue
         main = recordings["main"]
@@ -92,13 +90,13 @@ def run(ctx: Context) -> dict[str, pd.DataFrame]:
             for channel, fit in rec.fits.items():
                 row[f"r2_{channel}"] = fit.r_squared
         rows.append(row)
-        qa_list.append({**where, "check": "read", "status": "pass", "message": ""})
+        qa_list.append(check(at, "read", "pass", message=""))
         calibration = ctx.calibration(trial["path_calibration"])
         if trial["path_calibration"] not in checked_calibrations:
             checked_calibrations.add(trial["path_calibration"])
-            qa_list += qa.calibration_checks(calibration, study.settings.qa,
-                                             {**where, "trial_id": "", "trial": pd.NA})
-        qa_list += qa.saturation_checks(main, where)
+            qa_list += calibration_checks(calibration, study.settings.qa, where_session(
+                trial["subject"], trial["session"], STAGE))
+        qa_list += saturation_checks(main, at)
         key = (trial["subject"], trial["session"])
         if key not in previewed:
             previewed.add(key)
@@ -114,11 +112,9 @@ def run(ctx: Context) -> dict[str, pd.DataFrame]:
         if column in inventory:
             inventory[column] = inventory[column].astype("Int64")
     inventory = carry_trial_columns(inventory, study.trials)
-    qa_list += qa.duration_checks(inventory, study.settings.qa)
+    qa_list += duration_checks(inventory, study.settings.qa)
     preview = (pd.concat(previews, ignore_index=True) if previews else pd.DataFrame(
         columns=["trial_id", "subject", "session", "computer", "channel", "unit", "time_s",
                  "value"]))
     return {"inventory": inventory, "signal_previews": preview, "qa": qa_rows(qa_list)}
 
-
-STAGE = Stage(name="read", requires=(), provides=("inventory", "signal_previews"), run=run)

@@ -34,9 +34,10 @@ from functools import lru_cache
 import numpy as np
 from scipy import optimize
 
-from ..muscle.curves import hill_force
-from ..muscle.params import QuadricepsParams, default_quadriceps
-from ..muscle.quadriceps import isokinetic_torque, isometric_torque_nm, knee_moment_arm_m
+from ...muscle.curves import hill_force
+from ...muscle.params import QuadricepsParams, default_quadriceps
+from ...muscle.quadriceps import isokinetic_torque, isometric_torque_nm, knee_moment_arm_m
+from .torque_generator import recruitment_factor
 
 __all__ = ["model_torque_nm", "subject_quadriceps", "SubjectMuscle"]
 
@@ -122,8 +123,6 @@ def _muscle(p) -> SubjectMuscle:
 def model_torque_nm(activation, knee_deg, ext_velocity_dps, current_ma, capacity, p) -> np.ndarray:
     """Stimulated quadriceps torque (N·m, extension +) from the bundled muscle model; the same
     signature as :func:`pipeline.simulate.biodex.muscle_torque_nm`."""
-    from .biodex import recruitment_factor
-
     m = _muscle(p)
     return (np.asarray(activation) * m.isometric(knee_deg) * m.fv(ext_velocity_dps)
             * recruitment_factor(current_ma, p) * np.asarray(capacity))
