@@ -5,4 +5,6 @@ raw files (:mod:`pipeline.io`) → recordings → calibrated recordings → per-
 tables → statistics and model comparisons → report (:mod:`pipeline.report`).
 """
 
+__all__ = ["__version__"]
+
 __version__ = "0.1.0"

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import sys
+import textwrap
 from pathlib import Path
 
 import click
@@ -223,13 +224,15 @@ def stages(as_json: bool):
         return
     for row in graph:
         click.echo(f"{row['stage']}: {row['summary']}")
-        for label, key in (("requires", "requires"), ("reads if present", "optional"),
-                           ("provides", "provides"), ("after stages", "after")):
-            click.echo(f"  {label + ':':<18}{', '.join(row[key]) or '-'}")
-        click.echo(f"  {'settings:':<18}{', '.join(f'[{s}]' for s in row['settings']) or '-'}")
-        sections = row["report"] + [f"{n} (appendix)" for n in row["appendix"]]
-        click.echo(f"  {'report:':<18}{', '.join(sections) or '-'}")
-        click.echo(f"  {'commands:':<18}{', '.join(f'nmes {c}' for c in row['commands']) or '-'}")
+        fields = {"requires": row["requires"], "reads if present": row["optional"],
+                  "provides": row["provides"], "after stages": row["after"],
+                  "settings": [f"[{s}]" for s in row["settings"]],
+                  "report": row["report"] + [f"{n} (appendix)" for n in row["appendix"]],
+                  "commands": [f"nmes {c}" for c in row["commands"]]}
+        for label, items in fields.items():
+            click.echo(textwrap.fill(", ".join(items) or "-", width=100,
+                                     initial_indent=f"  {label + ':':<18}",
+                                     subsequent_indent=" " * 20, break_on_hyphens=False))
 
 
 @main.command()

@@ -25,6 +25,12 @@ import pandas as pd
 
 from .tables import UserError
 
+__all__ = ["BIODEX_SESSIONS", "COLUMN_RANGES", "CYCLING_SESSIONS", "MUSCLES", "SECTIONS",
+           "THESIS_PRESET", "BiodexSettings", "CyclingSettings", "FilterSettings", "Problem",
+           "QASettings", "Settings", "StatsSettings", "Study", "StudyError", "StudySection",
+           "is_cycling", "load_study", "load_usable_study", "parse_settings", "require_study",
+           "settings_reference", "study_name_problem"]
+
 # ---------------------------------------------------------------------------------------------
 # Settings
 
@@ -715,29 +721,36 @@ def _validate_subjects(frame, label, problems) -> pd.DataFrame:
     return out.reset_index(drop=True)
 
 
-def _validate_trials(root: Path, frame, label, subjects, problems) -> pd.DataFrame:
-    empty = pd.DataFrame({c: pd.Series(dtype=object) for c in (*TRIAL_REQUIRED, "trial_id",
-                                                                 "path", "path_c1",
-                                                                 "path_calibration", "valid")})
-    if frame is None:
-        return empty
+def _empty_trials() -> pd.DataFrame:
+    """The trial table of an unusable trials.csv: every column, no rows."""
+    return pd.DataFrame({c: pd.Series(dtype=object) for c in (*TRIAL_REQUIRED, "trial_id",
+                                                              "path", "path_c1",
+                                                              "path_calibration", "valid")})
+
+
+def _trials_usable(frame: pd.DataFrame, label: str, problems: list[Problem]) -> bool:
+    """Whether trials.csv has its required columns and a row; a study-level problem if not."""
     missing = [c for c in TRIAL_REQUIRED if c not in frame.columns]
     if missing:
         problems.append(Problem(label, f"missing required column(s) {', '.join(missing)}",
                                 line=1))
-        return empty
+        return False
     if frame.empty:
         problems.append(Problem(label, "has no trials"))
-        return empty
-    out = frame.copy()
-    ids = out["subject"] + "/" + out["session"] + "/" + out["trial"]
-    out.insert(0, "trial_id", ids)
-    lines = pd.Series(np.arange(len(out)) + 2, index=out.index)
+        return False
+    return True
 
+
+def _trial_flagger(label: str, ids: pd.Series, problems: list[Problem]):
+    """``flag(row, message, key=None)``: a problem of one trial, with its line and trial_id."""
     def flag(row: int, message: str, key: str | None = None) -> None:
-        problems.append(Problem(label, message, line=int(lines.iloc[row]), key=key,
+        problems.append(Problem(label, message, line=int(row) + 2, key=key,
                                 trial_id=ids.iloc[row]))
+    return flag
 
+
+def _check_trial_names(out: pd.DataFrame, subjects: pd.DataFrame, flag) -> None:
+    """Flags an empty subject, session or trial, and a subject not in subjects.csv."""
     for column in ("subject", "session", "trial"):
         for row in np.flatnonzero((out[column] == "").to_numpy()):
             flag(row, f"column '{column}' is empty")
@@ -746,6 +759,11 @@ def _validate_trials(root: Path, frame, label, subjects, problems) -> pd.DataFra
         for row in np.flatnonzero((~out["subject"].isin(known)
                                    & (out["subject"] != "")).to_numpy()):
             flag(row, f"subject {out['subject'].iloc[row]!r} is not in subjects.csv")
+
+
+def _type_trial_columns(frame: pd.DataFrame, out: pd.DataFrame, label: str, ids: pd.Series,
+                        problems: list[Problem], flag) -> None:
+    """Types trial, active and the numeric columns in ``out``, flagging bad values."""
     out["trial"] = _numeric(frame, "trial", label, problems, ids, kind="int").astype("Int64")
     active = _numeric(frame, "active", label, problems, ids, kind="int")
     for row in np.flatnonzero((active.notna() & ~active.isin([0, 1])).to_numpy()):
@@ -761,7 +779,9 @@ def _validate_trials(root: Path, frame, label, subjects, problems) -> pd.DataFra
         if column not in TRIAL_REQUIRED and column not in TRIAL_FLOAT:
             out[column] = _infer_type(frame[column])
 
-    cycling = out["session"].map(is_cycling)
+
+def _check_muscles(out: pd.DataFrame, cycling: pd.Series, flag) -> None:
+    """Flags a muscle not in :data:`MUSCLES` and an active cycling trial without one."""
     bad_muscle = (out["muscle"] != "") & ~out["muscle"].isin(MUSCLES)
     for row in np.flatnonzero(bad_muscle.to_numpy()):
         flag(row, f"column 'muscle': {out['muscle'].iloc[row]!r} is not one of "
@@ -770,11 +790,17 @@ def _validate_trials(root: Path, frame, label, subjects, problems) -> pd.DataFra
     for row in np.flatnonzero(no_muscle.fillna(False).to_numpy()):
         flag(row, "an active cycling trial needs 'muscle'")
 
+
+def _check_duplicates(ids: pd.Series, flag) -> None:
+    """Flags every repeat of a trial_id after its first line."""
     dup = ids.duplicated(keep="first")
     for row in np.flatnonzero(dup.to_numpy()):
         first = int(np.flatnonzero((ids == ids.iloc[row]).to_numpy())[0])
         flag(row, f"duplicate trial {ids.iloc[row]} (also on line {first + 2})")
 
+
+def _resolve_trial_paths(root: Path, out: pd.DataFrame, cycling: pd.Series, flag) -> None:
+    """Adds the :data:`PATH_COLUMNS` paths, flagging files that cannot be used."""
     for column, target in PATH_COLUMNS.items():
         resolved = []
         for row, value in enumerate(out[column]):
@@ -787,6 +813,10 @@ def _validate_trials(root: Path, frame, label, subjects, problems) -> pd.DataFra
                 flag(row, f"column '{column}' {why}", key=column)
             resolved.append(path)
         out[target] = resolved
+
+
+def _warn_unknown_sessions(out: pd.DataFrame, label: str, problems: list[Problem]) -> None:
+    """A warning, once per session, for a session name with no built-in analysis."""
     sessions = out.loc[out["session"] != "", "session"].unique()
     for session in sessions:
         if session not in BIODEX_SESSIONS and not is_cycling(session):
@@ -796,6 +826,23 @@ def _validate_trials(root: Path, frame, label, subjects, problems) -> pd.DataFra
                        "checked but not analysed (built-in sessions: "
                        f"{', '.join(BIODEX_SESSIONS + CYCLING_SESSIONS)}, or any name starting "
                        "with 'cycling')", line=first + 2, warning=True))
+
+
+def _validate_trials(root: Path, frame, label, subjects, problems) -> pd.DataFrame:
+    """trials.csv checked row by row (raw-formats §4); ``valid`` false if a problem."""
+    if frame is None or not _trials_usable(frame, label, problems):
+        return _empty_trials()
+    out = frame.copy()
+    ids = out["subject"] + "/" + out["session"] + "/" + out["trial"]
+    out.insert(0, "trial_id", ids)
+    flag = _trial_flagger(label, ids, problems)
+    _check_trial_names(out, subjects, flag)
+    _type_trial_columns(frame, out, label, ids, problems, flag)
+    cycling = out["session"].map(is_cycling)
+    _check_muscles(out, cycling, flag)
+    _check_duplicates(ids, flag)
+    _resolve_trial_paths(root, out, cycling, flag)
+    _warn_unknown_sessions(out, label, problems)
     _check_cycling_subjects(out, subjects, cycling, ids, problems)
     bad_ids = {p.trial_id for p in problems if p.trial_id is not None}
     out["valid"] = ~out["trial_id"].isin(bad_ids)

@@ -23,6 +23,10 @@ import pandas as pd
 from . import __version__
 from .registry import table_names
 
+__all__ = ["MARKER", "OUTPUT_KINDS", "UserError", "atomic_write_bytes", "atomic_write_text",
+           "check_output_folder", "claim_output_folder", "is_nmes_file", "marker_payload",
+           "output_errors", "read_table", "write_json", "write_marker", "write_table"]
+
 
 def _umask() -> int:
     """The process's umask (read by setting and restoring it)."""

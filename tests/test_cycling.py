@@ -16,9 +16,11 @@ from scipy import signal as sps
 
 from pipeline.cycling import sync
 from pipeline.cycling.pedal import fill_potentiometer_gap
-from pipeline.cycling.stage import (PassiveChoice, analyse_trial, last_revolution_mask,
-                                    merge_trial, passive_profile, start_trial,
-                                    synchronise_session)
+from pipeline.cycling.alignment import start_trial, synchronise_session
+from pipeline.cycling.analysis import analyse_trial
+from pipeline.cycling.passive import last_revolution_mask, passive_profile
+from pipeline.cycling.results import PassiveChoice
+from pipeline.cycling.signals import merge_trial
 from pipeline.io.calibration import ChannelFit
 from pipeline.io.recording import Recording
 from pipeline.signal import butterworth_zero_lag, despike, residual_analysis
@@ -271,6 +273,7 @@ def test_missing_switch_edge():
     res, tr, st = _process(spec)
     assert tr.ok and tr.alignments.by_stim is not None       # resolved by the stimulation flag
     tr = _finish(tr, st)
+    assert tr.sync.resolution == "stimulation"
     gaps = np.diff(tr.alignments.edges_s)
     assert gaps.max() > 1.8 * np.median(gaps)          # one revolution has no edge
     assert tr.sync.alignment.n_pairs <= tr.alignments.crossing_usable.sum() - 1

@@ -8,6 +8,8 @@ report section).
 from ..registry import Stage, register
 from . import report, stage
 
+__all__ = ["STAGE"]
+
 STAGE = register(Stage(
     name="biodex", run=stage.run, requires=("inventory",), provides=stage.STAGE_TABLES,
     settings=("biodex", "filter", "qa"), report=(report.biodex_section,),

@@ -10,14 +10,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
-import numpy as np
 from matplotlib.figure import Figure
 
 from ..runner import Context
-from ..signal import despike, remove_mains, residual_analysis
 from ..study import StudyError, is_cycling, require_study
 from .report import trace_figure
-from .stage import FORCE_CHANNELS, analyse_session, trial_trace
+from .results import FORCE_CHANNELS
+from .signals import clean_force, force_residuals
+from .stage import analyse_session, trial_trace
 
 __all__ = ["inspect", "residuals", "trial_figure_options"]
 
@@ -65,9 +65,10 @@ def residuals(trial_id: str, study_dir: Path, out_path: Path | None):
     fig = Figure(figsize=(9, 6))
     axes = fig.subplots(2, 2)
     for ax, ch in zip(axes.ravel(), FORCE_CHANNELS):
-        x, _ = despike(rec.data[ch].to_numpy(), fset.spike_threshold_mad)
-        x = remove_mains(x, fs, fset.mains_hz)
-        ra = residual_analysis(x, fs, np.arange(1.0, min(40.0, 0.4 * fs) + 1e-9, 0.5), fset.order)
+        # the stage's own chain up to its low-pass (despike, notch), then its residual analysis
+        x, _, _ = clean_force(rec.data[ch].to_numpy(), fs_hz=fs,
+                              spike_threshold_mad=fset.spike_threshold_mad, mains_hz=fset.mains_hz)
+        ra = force_residuals(x, fs_hz=fs, order=fset.order)
         a, b = ra.noise_line
         ax.plot(ra.cutoffs_hz, ra.residuals, "o-", ms=2, lw=0.8, label="residual")
         ax.plot(ra.cutoffs_hz, a + b * ra.cutoffs_hz, "--", lw=0.8, label="noise line")

@@ -23,7 +23,8 @@ minimise the sum of squared differences (§4.4.4). Here:
   as the slope of the trials' offsets against time, with its standard error, and applied.
 
 The functions take the numbers they need as keyword arguments (the ``cycling.*`` settings named in
-each); the stage (:mod:`.stage`) reads them from the study's settings.
+each); the stage reads them from the study's settings (:func:`.alignment.start_trial`,
+:func:`.stage.analyse_session`).
 """
 
 from __future__ import annotations

@@ -9,6 +9,8 @@ Modules: :mod:`.compare` (measured vs modelled curves), :mod:`.stage` (the stage
 from ..registry import Stage, register
 from . import commands, report, stage
 
+__all__ = ["STAGE"]
+
 STAGE = register(Stage(
     name="model", run=stage.run, optional=stage.INPUTS, provides=stage.PROVIDES,
     report=(report.model_section,), commands=(commands.model,),

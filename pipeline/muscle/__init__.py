@@ -12,12 +12,18 @@ equilibrium, dynamics), :mod:`.cycling` (leg geometry, muscles, crank torque), :
 seed 000's outcomes.
 """
 
-from .params import (  # noqa: F401
+from .params import (
     ActivationParams, CyclingMuscleParams, CyclingParams, HillParams, MomentArmQuadratic,
     MTUParams, QuadricepsParams, SarcomereParams, default_cycling, default_quadriceps,
     from_dict, load_params, save_params, to_dict,
 )
-from .quadriceps import (  # noqa: F401
+from .quadriceps import (
     isokinetic_contraction, isokinetic_curve, isokinetic_torque, isometric_curve,
     isometric_torque_nm, knee_moment_arm_m,
 )
+
+__all__ = ["ActivationParams", "CyclingMuscleParams", "CyclingParams", "HillParams",
+           "MomentArmQuadratic", "MTUParams", "QuadricepsParams", "SarcomereParams",
+           "default_cycling", "default_quadriceps", "from_dict", "load_params", "save_params",
+           "to_dict", "isokinetic_contraction", "isokinetic_curve", "isokinetic_torque",
+           "isometric_curve", "isometric_torque_nm", "knee_moment_arm_m"]

@@ -7,6 +7,8 @@ cut short), :mod:`.report` (the raw signals and the inventory, the report's appe
 from ..registry import Stage, register
 from . import report, stage
 
+__all__ = ["STAGE"]
+
 STAGE = register(Stage(
     name="read", run=stage.run, provides=("inventory", "signal_previews"), settings=("qa",),
     appendix=(report.signals_section, report.inventory_section),

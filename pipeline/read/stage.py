@@ -45,65 +45,75 @@ def _preview(trial: pd.Series, recording, computer: str) -> pd.DataFrame:
     return pd.concat(parts, ignore_index=True)
 
 
-def run(ctx: Context) -> dict[str, pd.DataFrame]:
-    study = ctx.study
-    rows, qa_list, previews = [], [], []
-    previewed: set[tuple[str, str]] = set()
-    checked_calibrations: set = set()
-    for trial in ctx.iterate(study.trials, "Reading trials"):
-        at = where(trial, STAGE)
-        row = {"trial_id": trial["trial_id"], "subject": trial["subject"],
-               "session": trial["session"], "trial": trial["trial"],
-               "file": trial["file"], "file_c1": trial["file_c1"],
-               "calibration": trial["calibration"]}
-        if not trial["valid"]:
-            message = "; ".join(p.message for p in study.trial_problems(trial["trial_id"]))
-            row.update(read_status="invalid", error=message)
-            qa_list.append(check(at, "trial_row", "fail", message=message))
-            rows.append(row)
-            continue
-        try:
-            recordings = ctx.recordings(trial)
-        except RawFormatError as exc:
-            path = exc.path.resolve()
-            shown = _relative(ctx, path) if path.is_relative_to(study.root.resolve()) else exc.path
-            message = str(exc).replace(str(exc.path), str(shown), 1)
-            ctx.report_failure(trial["trial_id"], message)
-            row.update(read_status="failed", error=message)
-            qa_list.append(check(at, "read", "fail", message=message))
-            rows.append(row)
-            continue
-        main = recordings["main"]
-        row.update(read_status="ok", error="", rate_hz=main.rate_hz, n_samples=main.n_samples,
+def _trial_columns(trial: pd.Series) -> dict:
+    """The inventory columns every trial has, from its row of trials.csv."""
+    return {"trial_id": trial["trial_id"], "subject": trial["subject"],
+            "session": trial["session"], "trial": trial["trial"],
+            "file": trial["file"], "file_c1": trial["file_c1"],
+            "calibration": trial["calibration"]}
+
+
+def _read_error(ctx: Context, exc: RawFormatError) -> str:
+    """The read error, naming the file relative to the study folder when it lies inside it."""
+    path = exc.path.resolve()
+    shown = _relative(ctx, path) if path.is_relative_to(ctx.study.root.resolve()) else exc.path
+    return str(exc).replace(str(exc.path), str(shown), 1)
+
+
+def _recording_columns(recordings: dict) -> dict:
+    """A read trial's inventory columns: rates, channels, C1 packets, calibration R²."""
+    main = recordings["main"]
+    columns = dict(read_status="ok", error="", rate_hz=main.rate_hz, n_samples=main.n_samples,
                    duration_s=main.duration_s, time0_s=float(main.time_s[0]),
                    channels=" ".join(main.channels),
                    units=" ".join(main.units[c] for c in main.channels),
                    saturated_samples=int(sum(main.saturated_samples().values())))
-        c1 = recordings.get("c1")
-        if c1 is not None:
-            gaps_ms = np.diff(c1.time_s) * 1000.0
-            row.update(c1_packets=c1.n_samples, c1_duration_s=c1.duration_s,
+    c1 = recordings.get("c1")
+    if c1 is not None:
+        gaps_ms = np.diff(c1.time_s) * 1000.0
+        columns.update(c1_packets=c1.n_samples, c1_duration_s=c1.duration_s,
                        c1_time0_s=float(c1.time_s[0]),
                        c1_mean_interval_ms=float(gaps_ms.mean()) if gaps_ms.size else np.nan,
                        c1_max_interval_ms=float(gaps_ms.max()) if gaps_ms.size else np.nan)
-        for rec in recordings.values():
-            for channel, fit in rec.fits.items():
-                row[f"r2_{channel}"] = fit.r_squared
-        rows.append(row)
-        qa_list.append(check(at, "read", "pass", message=""))
-        calibration = ctx.calibration(trial["path_calibration"])
-        if trial["path_calibration"] not in checked_calibrations:
-            checked_calibrations.add(trial["path_calibration"])
-            qa_list += calibration_checks(calibration, study.settings.qa, where_session(
-                trial["subject"], trial["session"], STAGE))
-        qa_list += saturation_checks(main, at)
-        key = (trial["subject"], trial["session"])
-        if key not in previewed:
-            previewed.add(key)
-            previews.append(_preview(trial, main, "main"))
-            if c1 is not None:
-                previews.append(_preview(trial, c1, "c1"))
+    for rec in recordings.values():
+        for channel, fit in rec.fits.items():
+            columns[f"r2_{channel}"] = fit.r_squared
+    return columns
 
+
+def _read_trial(ctx: Context, trial: pd.Series, at: dict) -> tuple[dict, dict, dict | None]:
+    """One trial's inventory row, read QA row and recordings (None if not read)."""
+    row = _trial_columns(trial)
+    if not trial["valid"]:
+        message = "; ".join(p.message for p in ctx.study.trial_problems(trial["trial_id"]))
+        row.update(read_status="invalid", error=message)
+        return row, check(at, "trial_row", "fail", message=message), None
+    try:
+        recordings = ctx.recordings(trial)
+    except RawFormatError as exc:
+        message = _read_error(ctx, exc)
+        ctx.report_failure(trial["trial_id"], message)
+        row.update(read_status="failed", error=message)
+        return row, check(at, "read", "fail", message=message), None
+    row.update(_recording_columns(recordings))
+    return row, check(at, "read", "pass", message=""), recordings
+
+
+def _signal_checks(ctx: Context, trial: pd.Series, main, at: dict,
+                   checked_calibrations: set) -> list[dict]:
+    """QA rows of a read trial: calibration (once per file) and A/D saturation."""
+    rows = []
+    calibration = ctx.calibration(trial["path_calibration"])
+    if trial["path_calibration"] not in checked_calibrations:
+        checked_calibrations.add(trial["path_calibration"])
+        rows += calibration_checks(calibration, ctx.study.settings.qa, where_session(
+            trial["subject"], trial["session"], STAGE))
+    rows += saturation_checks(main, at)
+    return rows
+
+
+def _inventory(rows: list[dict], trials: pd.DataFrame) -> pd.DataFrame:
+    """The inventory: R² columns last, counts as Int64, trial columns carried."""
     inventory = pd.DataFrame(rows)
     r2_columns = sorted(c for c in inventory.columns if c.startswith("r2_"))
     head = [c for c in inventory.columns if not c.startswith("r2_")]
@@ -111,10 +121,33 @@ def run(ctx: Context) -> dict[str, pd.DataFrame]:
     for column in ("n_samples", "saturated_samples", "c1_packets"):
         if column in inventory:
             inventory[column] = inventory[column].astype("Int64")
-    inventory = carry_trial_columns(inventory, study.trials)
+    return carry_trial_columns(inventory, trials)
+
+
+def run(ctx: Context) -> dict[str, pd.DataFrame]:
+    """Reads and calibrates every trial: the inventory, the signal previews and the QA rows."""
+    study = ctx.study
+    rows, qa_list, previews = [], [], []
+    previewed: set[tuple[str, str]] = set()
+    checked_calibrations: set = set()
+    for trial in ctx.iterate(study.trials, "Reading trials"):
+        at = where(trial, STAGE)
+        row, read_check, recordings = _read_trial(ctx, trial, at)
+        rows.append(row)
+        qa_list.append(read_check)
+        if recordings is None:
+            continue
+        main = recordings["main"]
+        qa_list += _signal_checks(ctx, trial, main, at, checked_calibrations)
+        key = (trial["subject"], trial["session"])
+        if key not in previewed:
+            previewed.add(key)
+            previews.append(_preview(trial, main, "main"))
+            if recordings.get("c1") is not None:
+                previews.append(_preview(trial, recordings["c1"], "c1"))
+    inventory = _inventory(rows, study.trials)
     qa_list += duration_checks(inventory, study.settings.qa)
     preview = (pd.concat(previews, ignore_index=True) if previews else pd.DataFrame(
         columns=["trial_id", "subject", "session", "computer", "channel", "unit", "time_s",
                  "value"]))
     return {"inventory": inventory, "signal_previews": preview, "qa": qa_rows(qa_list)}
-

@@ -8,6 +8,8 @@ output column and setting."""
 from ..registry import Stage, register
 from . import commands, report, stage
 
+__all__ = ["STAGE"]
+
 STAGE = register(Stage(
     name="stats", run=stage.run, optional=stage.INPUTS, provides=stage.TABLES,
     settings=("stats",), finish=stage.write_stats_json, report=(report.stats_section,),

@@ -32,6 +32,7 @@ is still defined), which is the conservative choice.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -102,39 +103,33 @@ def _not_estimable(row: dict, reason: str) -> dict:
     return row
 
 
-def rm_anova(data: pd.DataFrame, dv: str, within: str, subject: str, levels: list, *,
-             analysis: str, alpha: float = 0.05, sphericity_alpha: float = 0.05
-             ) -> tuple[dict, pd.DataFrame, list[dict]]:
-    """One-way repeated-measures ANOVA of ``dv`` over ``levels`` of ``within``, one value per
-    subject × level (the subject is the unit).
-
-    Returns the ANOVA row (:data:`ANOVA_COLUMNS`), the complete-case long data it was computed on
-    and the excluded subjects. Never raises for too little data: ``status`` is "not estimable"
-    and ``reason`` says why (fewer than 2 residual degrees of freedom, or a residual variance
-    at floating-point noise; :mod:`.inference`).
-    """
-    d, excluded = complete_cases(data, dv, within, subject, levels)
-    n, k = int(d[subject].nunique()), len(levels)
+def _anova_row(analysis: str, dv: str, within: str, levels: list, n: int,
+               excluded: list[dict]) -> dict:
+    """The ANOVA row before any test: the design, the subjects and the listwise exclusions."""
     row = {c: math.nan for c in ANOVA_COLUMNS}
     row.update(analysis=analysis, dv=dv, factor=within,
-               levels=", ".join(level_label(v) for v in levels), n_levels=k, unit=SUBJECT,
-               n_units=n, n_subjects=n, n_excluded=len(excluded),
+               levels=", ".join(level_label(v) for v in levels), n_levels=len(levels),
+               unit=SUBJECT, n_units=n, n_subjects=n, n_excluded=len(excluded),
                excluded_subjects="; ".join(f"{e['subject']} ({e['reason']})" for e in excluded),
                status="ok", reason="", message="", report="", sphericity_testable=False,
                sphericity_violated=False, mauchly_status="", correction="", significant=False)
     if excluded:
         row["message"] = f"{len(excluded)} subject(s) excluded listwise for a missing level"
+    return row
+
+
+def _design_reason(row: dict, within: str, n: int, k: int, excluded: list[dict]) -> str | None:
+    """Why n subjects × k levels allow no F test, or None (seed 003 §4.3.8)."""
     df_error = (n - 1) * (k - 1)
     if k < 2:
-        return _not_estimable(row, f"only {k} level(s) of {within}"), d, excluded
+        return f"only {k} level(s) of {within}"
     if n < 2 or df_error < MIN_RESIDUAL_DF:
         who = (f"{n} subject(s) with a value at every level" if n else
                "no subject has a value at every level")
-        return _not_estimable(
-            row, f"{who}: {n} × {k} levels leave {max(df_error, 0)} residual degree(s) of "
-                 f"freedom; at least {MIN_RESIDUAL_DF} are needed"
-                 + (f" ({len(excluded)} subject(s) excluded for missing levels)" if excluded
-                    else "")), d, excluded
+        return (f"{who}: {n} × {k} levels leave {max(df_error, 0)} residual degree(s) of "
+                f"freedom; at least {MIN_RESIDUAL_DF} are needed"
+                + (f" ({len(excluded)} subject(s) excluded for missing levels)" if excluded
+                   else ""))
     if k > 2 and n < 3:
         # Mauchly's test is not estimable, so the p is Greenhouse–Geisser corrected, and with 2
         # subjects ε is its lower bound 1/(k − 1): 1 residual degree of freedom (pingouin's
@@ -142,10 +137,15 @@ def rm_anova(data: pd.DataFrame, dv: str, within: str, subject: str, levels: lis
         row.update(mauchly_status=f"not estimable: {n} subjects for {k} levels (Mauchly's test "
                                   f"needs at least {k})", correction="Greenhouse–Geisser",
                    eps_gg=1.0 / (k - 1))
-        return _not_estimable(
-            row, f"2 subjects × {k} levels: the Greenhouse–Geisser correction (Mauchly's test not "
-                 f"estimable) leaves 1 residual degree of freedom; at least {MIN_RESIDUAL_DF} "
-                 "are needed"), d, excluded
+        return (f"2 subjects × {k} levels: the Greenhouse–Geisser correction (Mauchly's test not "
+                f"estimable) leaves 1 residual degree of freedom; at least {MIN_RESIDUAL_DF} "
+                "are needed")
+    return None
+
+
+def _noise_reason(d: pd.DataFrame, dv: str, within: str, subject: str,
+                  df_error: int) -> str | None:
+    """Why the residual SD is at rounding noise (F has no error term), or None."""
     wide = d.pivot(index=subject, columns=within, values=dv).to_numpy(float)
     resid = wide - wide.mean(axis=1, keepdims=True) - wide.mean(axis=0) + wide.mean()
     sd_error = math.sqrt(float((resid ** 2).sum()) / df_error)
@@ -153,17 +153,29 @@ def rm_anova(data: pd.DataFrame, dv: str, within: str, subject: str, levels: lis
     if sd_error <= floor:
         same = "is the same at every level" if spread_is_noise(wide.ravel()) else \
             "changes by the same amount between levels"
-        return _not_estimable(
-            row, f"the residual SD ({sd_error:.3g}) is at the rounding noise of {dv} "
-                 f"(≤ {floor:.3g}): every subject's {dv} {same}, so F has no error term"), \
-            d, excluded
-    res = pg.rm_anova(data=d, dv=dv, within=within, subject=subject, correction=True,
-                      detailed=True, effsize="np2")
-    eff, err = res.iloc[0], res.iloc[1]
-    df1, df2 = _num(eff["DF"]), _num(err["DF"])
-    ms_error = _num(err["MS"])
-    ng2 = pg.rm_anova(data=d, dv=dv, within=within, subject=subject, correction=True,
-                      detailed=False, effsize="ng2")
+        return (f"the residual SD ({sd_error:.3g}) is at the rounding noise of {dv} "
+                f"(≤ {floor:.3g}): every subject's {dv} {same}, so F has no error term")
+    return None
+
+
+@dataclass(frozen=True)
+class _Sphericity:
+    """Mauchly's test, ε and the p used (seed 003 §4.3.8); see the module notes."""
+
+    eps: float
+    testable: bool
+    w: float
+    pw: float
+    p_unc: float
+    p_gg: float
+    mauchly: str
+    violated: bool
+    correction: str
+    p_used: float
+
+
+def _sphericity(eff: pd.Series, n: int, k: int, sphericity_alpha: float) -> _Sphericity:
+    """Mauchly's test and the p used, corrected or not (seed 003 §4.3.8)."""
     # pingouin ≥ 0.6 column names; indexed, not .get(): a renamed column must fail loudly,
     # never fall back to the uncorrected p
     eps = _num(eff["eps"]) if k > 2 else 1.0
@@ -186,33 +198,71 @@ def rm_anova(data: pd.DataFrame, dv: str, within: str, subject: str, levels: lis
         violated = bool(k > 2 and np.isfinite(pw) and pw < sphericity_alpha)
         correction = "Greenhouse–Geisser" if violated else "none"
         p_used = p_gg if violated else p_unc
+    return _Sphericity(eps=eps, testable=testable, w=w, pw=pw, p_unc=p_unc, p_gg=p_gg,
+                       mauchly=mauchly, violated=violated, correction=correction, p_used=p_used)
+
+
+def _fill_f_test(row: dict, eff: pd.Series, err: pd.Series, ng2: pd.DataFrame,
+                 sph: _Sphericity, alpha: float, n: int) -> None:
+    """The F test's columns and report, with the df its p was computed with."""
+    df1, df2 = _num(eff["DF"]), _num(err["DF"])
+    ms_error = _num(err["MS"])
+    eps, p_used, correction = sph.eps, sph.p_used, sph.correction
     corrected = correction != "none"
-    why_corrected = "sphericity rejected" if violated else f"Mauchly's test {mauchly}"
-    row.update(mauchly_w=w, mauchly_p=pw, mauchly_status=mauchly, eps_gg=eps,
-               sphericity_testable=bool(testable), sphericity_violated=violated,
-               correction=correction)
-    if corrected and df2 * eps < MIN_RESIDUAL_DF:
-        # e.g. 2 subjects: the covariance of the differences has rank 1, so ε is its lower
-        # bound 1/(k − 1) and the corrected test has 1 residual degree of freedom
-        return _not_estimable(
-            row, f"the Greenhouse–Geisser correction ({why_corrected}) leaves {df2 * eps:.2f} "
-                 f"residual degree(s) of freedom (ε = {eps:.2f}); at least {MIN_RESIDUAL_DF} "
-                 "are needed"), d, excluded
     np2, ng2v = _num(eff["np2"]), _num(ng2.iloc[0]["ng2"])
     row.update(F=_num(eff["F"]), df1=df1, df2=df2, df1_gg=df1 * eps, df2_gg=df2 * eps,
-               eps_gg=eps, p_unc=p_unc, p_gg=p_gg, mauchly_w=w, mauchly_p=pw,
-               mauchly_status=mauchly, sphericity_testable=bool(testable),
-               sphericity_violated=violated, correction=correction, p=p_used,
+               eps_gg=eps, p_unc=sph.p_unc, p_gg=sph.p_gg, mauchly_w=sph.w, mauchly_p=sph.pw,
+               mauchly_status=sph.mauchly, sphericity_testable=bool(sph.testable),
+               sphericity_violated=sph.violated, correction=correction, p=p_used,
                significant=bool(np.isfinite(p_used) and p_used < alpha), np2=np2, ng2=ng2v,
                ss_effect=_num(eff["SS"]), ss_error=_num(err["SS"]), ms_effect=_num(eff["MS"]),
                ms_error=ms_error)
     row["report"] = f_report(row["F"], df1 * eps if corrected else df1,
                              df2 * eps if corrected else df2, p_used,
-                             correction=(correction if testable else
+                             correction=(correction if sph.testable else
                                          f"{correction}; Mauchly's test not estimable")
                              if corrected else "",
                              eps=eps if corrected else None,
                              effects={"partial η²": np2, "generalised η²": ng2v}, n=n)
+
+
+def rm_anova(data: pd.DataFrame, dv: str, within: str, subject: str, levels: list, *,
+             analysis: str, alpha: float = 0.05, sphericity_alpha: float = 0.05
+             ) -> tuple[dict, pd.DataFrame, list[dict]]:
+    """One-way repeated-measures ANOVA of ``dv`` over ``levels`` of ``within``, one value per
+    subject × level (the subject is the unit).
+
+    Returns the ANOVA row (:data:`ANOVA_COLUMNS`), the complete-case long data it was computed on
+    and the excluded subjects. Never raises for too little data: ``status`` is "not estimable"
+    and ``reason`` says why (fewer than 2 residual degrees of freedom, or a residual variance
+    at floating-point noise; :mod:`.inference`).
+    """
+    d, excluded = complete_cases(data, dv, within, subject, levels)
+    n, k = int(d[subject].nunique()), len(levels)
+    row = _anova_row(analysis, dv, within, levels, n, excluded)
+    reason = (_design_reason(row, within, n, k, excluded)
+              or _noise_reason(d, dv, within, subject, (n - 1) * (k - 1)))
+    if reason is not None:
+        return _not_estimable(row, reason), d, excluded
+    res = pg.rm_anova(data=d, dv=dv, within=within, subject=subject, correction=True,
+                      detailed=True, effsize="np2")
+    eff, err = res.iloc[0], res.iloc[1]
+    ng2 = pg.rm_anova(data=d, dv=dv, within=within, subject=subject, correction=True,
+                      detailed=False, effsize="ng2")
+    sph = _sphericity(eff, n, k, sphericity_alpha)
+    row.update(mauchly_w=sph.w, mauchly_p=sph.pw, mauchly_status=sph.mauchly, eps_gg=sph.eps,
+               sphericity_testable=bool(sph.testable), sphericity_violated=sph.violated,
+               correction=sph.correction)
+    df2_gg = _num(err["DF"]) * sph.eps
+    if sph.correction != "none" and df2_gg < MIN_RESIDUAL_DF:
+        # e.g. 2 subjects: the covariance of the differences has rank 1, so ε is its lower
+        # bound 1/(k − 1) and the corrected test has 1 residual degree of freedom
+        why = "sphericity rejected" if sph.violated else f"Mauchly's test {sph.mauchly}"
+        return _not_estimable(
+            row, f"the Greenhouse–Geisser correction ({why}) leaves {df2_gg:.2f} residual "
+                 f"degree(s) of freedom (ε = {sph.eps:.2f}); at least {MIN_RESIDUAL_DF} are "
+                 "needed"), d, excluded
+    _fill_f_test(row, eff, err, ng2, sph, alpha, n)
     return row, d, excluded
 
 

@@ -313,18 +313,9 @@ def bootstrap_peak(frame: pd.DataFrame, fit: dict, *, form: str, min_trials_for_
     return out
 
 
-def peak_regression(frame: pd.DataFrame, *, muscle: str, sweep: str, scope: str = "pooled",
-                    group_label: str = "all", form: str = "multiplicative",
-                    angle_source: str = "measured", min_trials_for_fatigue: int = 3,
-                    confidence: float = 0.95, bootstrap: int = 0, seed: int = 0,
-                    centre: float | None = None, count_from: str = "sweep"
-                    ) -> tuple[dict, list[dict], pd.DataFrame]:
-    """One regression of Eq. 4.4.4.3. ``frame`` has ``angle_deg`` (raw, 0–360), ``power_w``,
-    ``trial``, ``group`` (subject-day), ``subject`` and optionally ``trial_id``, ``session``.
-
-    Returns the peak row (:data:`PEAK_COLUMNS`), the per-subject-day terms and the points with
-    the fitted and adjusted power. A fit with b ≥ 0 is reported as "no maximum", never as a peak.
-    """
+def _base_columns(frame: pd.DataFrame, *, muscle: str, sweep: str, scope: str,
+                  group_label: str, form: str, angle_source: str, confidence: float) -> dict:
+    """The columns every peak row has: what was regressed, on how many trials and units."""
     base = dict(muscle=muscle, sweep=sweep, scope=scope, group=group_label, form=form,
                 angle_source=angle_source, confidence=confidence,
                 n_trials=int(len(frame)), n_subject_days=int(frame["group"].nunique()),
@@ -332,17 +323,12 @@ def peak_regression(frame: pd.DataFrame, *, muscle: str, sweep: str, scope: str 
     pooled = scope == "pooled"
     base.update(unit=SUBJECT if pooled else "trial (within subject-day)",
                 n_units=base["n_subjects"] if pooled else base["n_trials"])
-    if len(frame) == 0:
-        return _empty_row(**base, status="no data", message="no included trials"), [], \
-            pd.DataFrame(columns=POINT_COLUMNS)
-    fit = fit_eq_4443(frame["angle_deg"], frame["power_w"], frame["trial"], frame["group"],
-                      form=form, min_trials_for_fatigue=min_trials_for_fatigue, centre=centre,
-                      cluster=frame["subject"] if pooled else None, count_from=count_from)
-    if "error" in fit:
-        x, ctr = unwrap_deg(frame["angle_deg"], centre)
-        return _empty_row(**base, status="not estimable", message=fit["error"],
-                          angle_min_deg=float(x.min()), angle_max_deg=float(x.max()),
-                          unwrap_centre_deg=ctr), [], pd.DataFrame(columns=POINT_COLUMNS)
+    return base
+
+
+def _peak_interval(fit: dict, base: dict, pooled: bool, confidence: float
+                   ) -> tuple[dict, int, str]:
+    """Peak, error terms and interval (Eq. 4.4.4.4–4.4.4.6), their df and status."""
     # pooled: trials of one subject are not independent, so the interval is cluster-robust by
     # subject with G − 1 degrees of freedom; within one subject-day the trials are the units
     cov, df_inf = (fit["cov_ab_cluster"], fit["n_clusters"] - 1) if pooled else \
@@ -359,6 +345,11 @@ def peak_regression(frame: pd.DataFrame, *, muscle: str, sweep: str, scope: str 
         for k in ("se_a", "se_b", "cov_ab", "corr_ab", "error_a_deg", "error_b_deg",
                   "se_delta_deg", "ci_low_deg", "ci_high_deg"):
             pk[k] = math.nan
+    return pk, df_inf, interval
+
+
+def _peak_row(base: dict, fit: dict, pk: dict, df_inf: int, interval: str) -> dict:
+    """The peak row: a peak inside/outside the tested angles, or no maximum (Eq. 4.4.4.4)."""
     x = fit["x"]
     row = _empty_row(**base, n_params=fit["p"], dof=fit["dof"], df_inference=df_inf,
                      interval_status=interval, a=fit["a"], b=fit["b"],
@@ -370,19 +361,20 @@ def peak_regression(frame: pd.DataFrame, *, muscle: str, sweep: str, scope: str 
         row.update(status="no maximum",
                    message=f"b = {fit['b']:.4g} ≥ 0: the fitted quadratic has no maximum, so "
                            "there is no peak angle")
-    else:
-        row["peak_mod360_deg"] = row["peak_deg"] % 360.0
-        inside = bool(x.min() <= row["peak_deg"] <= x.max())
-        row["peak_inside"] = inside
-        row["status"] = "peak" if inside else "peak outside the angles tested"
-        if not inside:
-            row["message"] = (f"the maximum {row['peak_deg']:.1f}° lies outside the tested "
-                              f"{x.min():.1f}–{x.max():.1f}°: an extrapolation")
-        if bootstrap and scope == "pooled":
-            row.update(bootstrap_peak(frame.assign(angle_deg=frame["angle_deg"]), fit, form=form,
-                                      min_trials_for_fatigue=min_trials_for_fatigue,
-                                      n_resamples=bootstrap, seed=seed, confidence=confidence,
-                                      count_from=count_from))
+        return row
+    row["peak_mod360_deg"] = row["peak_deg"] % 360.0
+    inside = bool(x.min() <= row["peak_deg"] <= x.max())
+    row["peak_inside"] = inside
+    row["status"] = "peak" if inside else "peak outside the angles tested"
+    if not inside:
+        row["message"] = (f"the maximum {row['peak_deg']:.1f}° lies outside the tested "
+                          f"{x.min():.1f}–{x.max():.1f}°: an extrapolation")
+    return row
+
+
+def _term_rows(frame: pd.DataFrame, fit: dict, *, muscle: str, sweep: str,
+               scope: str) -> list[dict]:
+    """One row per subject-day: its c_i and d_i of Eq. 4.4.4.3 with their standard errors."""
     terms = []
     subj_of = frame.groupby(frame["group"].astype(str))["subject"].first()
     sess_of = frame.groupby(frame["group"].astype(str))["session"].first() \
@@ -395,6 +387,12 @@ def peak_regression(frame: pd.DataFrame, *, muscle: str, sweep: str, scope: str 
                       "se_c_w": float(fit["se_c"][k]), "d_per_trial": float(fit["d"][k]),
                       "se_d_per_trial": float(fit["se_d"][k]),
                       "fatigue_fitted": bool(fit["fatigue"][k])})
+    return terms
+
+
+def _point_rows(frame: pd.DataFrame, fit: dict, *, muscle: str, sweep: str,
+                form: str) -> pd.DataFrame:
+    """The trials' fitted power and power adjusted to the mean c_i, no fatigue (Eq. 4.4.4.3)."""
     g = fit["gidx"]
     c, d = fit["c"], fit["d"]
     t = fit["t"]
@@ -404,12 +402,49 @@ def peak_regression(frame: pd.DataFrame, *, muscle: str, sweep: str, scope: str 
         adjusted = y / np.exp(d[g] * t) - c[g] + cbar
     else:
         adjusted = y - c[g] - np.exp(d[g] * t) + cbar
-    points = pd.DataFrame({
+    return pd.DataFrame({
         "muscle": muscle, "sweep": sweep,
         "trial_id": frame["trial_id"].to_numpy() if "trial_id" in frame.columns else "",
         "subject": frame["subject"].to_numpy(),
         "session": frame["session"].to_numpy() if "session" in frame.columns else "",
-        "group": frame["group"].astype(str).to_numpy(), "trial": t, "angle_deg": x,
+        "group": frame["group"].astype(str).to_numpy(), "trial": t, "angle_deg": fit["x"],
         "angle_raw_deg": frame["angle_deg"].to_numpy(float), "power_w": y,
         "fitted_w": fit["fitted"], "adjusted_w": adjusted})
-    return row, terms, points
+
+
+def peak_regression(frame: pd.DataFrame, *, muscle: str, sweep: str, scope: str = "pooled",
+                    group_label: str = "all", form: str = "multiplicative",
+                    angle_source: str = "measured", min_trials_for_fatigue: int = 3,
+                    confidence: float = 0.95, bootstrap: int = 0, seed: int = 0,
+                    centre: float | None = None, count_from: str = "sweep"
+                    ) -> tuple[dict, list[dict], pd.DataFrame]:
+    """One regression of Eq. 4.4.4.3. ``frame`` has ``angle_deg`` (raw, 0–360), ``power_w``,
+    ``trial``, ``group`` (subject-day), ``subject`` and optionally ``trial_id``, ``session``.
+
+    Returns the peak row (:data:`PEAK_COLUMNS`), the per-subject-day terms and the points with
+    the fitted and adjusted power. A fit with b ≥ 0 is reported as "no maximum", never as a peak.
+    """
+    base = _base_columns(frame, muscle=muscle, sweep=sweep, scope=scope,
+                         group_label=group_label, form=form, angle_source=angle_source,
+                         confidence=confidence)
+    pooled = scope == "pooled"
+    if len(frame) == 0:
+        return _empty_row(**base, status="no data", message="no included trials"), [], \
+            pd.DataFrame(columns=POINT_COLUMNS)
+    fit = fit_eq_4443(frame["angle_deg"], frame["power_w"], frame["trial"], frame["group"],
+                      form=form, min_trials_for_fatigue=min_trials_for_fatigue, centre=centre,
+                      cluster=frame["subject"] if pooled else None, count_from=count_from)
+    if "error" in fit:
+        x, ctr = unwrap_deg(frame["angle_deg"], centre)
+        return _empty_row(**base, status="not estimable", message=fit["error"],
+                          angle_min_deg=float(x.min()), angle_max_deg=float(x.max()),
+                          unwrap_centre_deg=ctr), [], pd.DataFrame(columns=POINT_COLUMNS)
+    pk, df_inf, interval = _peak_interval(fit, base, pooled, confidence)
+    row = _peak_row(base, fit, pk, df_inf, interval)
+    if np.isfinite(row["peak_deg"]) and bootstrap and scope == "pooled":
+        row.update(bootstrap_peak(frame.assign(angle_deg=frame["angle_deg"]), fit, form=form,
+                                  min_trials_for_fatigue=min_trials_for_fatigue,
+                                  n_resamples=bootstrap, seed=seed, confidence=confidence,
+                                  count_from=count_from))
+    terms = _term_rows(frame, fit, muscle=muscle, sweep=sweep, scope=scope)
+    return row, terms, _point_rows(frame, fit, muscle=muscle, sweep=sweep, form=form)

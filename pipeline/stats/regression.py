@@ -65,62 +65,79 @@ def _df(fit) -> float:
     return float(getattr(fit, "df_resid_inference", fit.df_resid))
 
 
-def forward_stepwise(data: pd.DataFrame, dv: str, predictors=PREDICTORS, entry_p: float = 0.05,
-                     confidence: float = 0.95, form: str = "subject",
-                     subject: str = "subject") -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Steps taken and the final model's coefficients (one row per term) for ``dv``.
-
-    ``form``: ``"subject"`` (cluster-robust by ``data[subject]``, G − 1 df) or ``"thesis"``
-    (trial-level OLS); see the module notes.
-    """
+def _complete_observations(data: pd.DataFrame, dv: str, predictors, form: str,
+                           subject: str) -> tuple[pd.DataFrame, np.ndarray | None, int]:
+    """The complete observations, each one's subject index and the number of units."""
     cols = [dv, *predictors] + ([subject] if form == "subject" else [])
     d = data[cols].copy()
     d[[dv, *predictors]] = d[[dv, *predictors]].apply(pd.to_numeric, errors="coerce")
     d = d.dropna().reset_index(drop=True)
-    n = len(d)
     groups = pd.factorize(d[subject].astype(str), sort=True)[0] if form == "subject" else None
-    n_units = int(np.unique(groups).size) if groups is not None else n
-    unit = SUBJECT if form == "subject" else "trial"
-    base = {"dv": dv, "form": form, "unit": unit, "n_units": n_units, "n": n}
-    steps, model = [], []
+    n_units = int(np.unique(groups).size) if groups is not None else len(d)
+    return d, groups, n_units
 
-    def alone(reason):
-        model.append({**base, "term": "const", "status": "not estimable", "reason": reason,
-                      "predictors": ""})
-        return pd.DataFrame(steps, columns=STEP_COLUMNS), pd.DataFrame(model, columns=MODEL_COLUMNS)
 
+def _data_reason(d: pd.DataFrame, dv: str, form: str, n_units: int) -> str | None:
+    """Why no model can be tested on these observations, or None."""
+    n = len(d)
     if n < 3:
-        return alone(f"{n} complete observation(s)")
+        return f"{n} complete observation(s)"
     if spread_is_noise(d[dv]):
-        return alone(f"{dv} is constant")
+        return f"{dv} is constant"
     if form == "subject" and n_units - 1 < MIN_RESIDUAL_DF:
-        return alone(f"{n_units} subject(s): cluster-robust inference over subjects has "
-                     f"{n_units - 1} degree(s) of freedom; at least {MIN_RESIDUAL_DF} are needed")
-    y = d[dv].to_numpy(float)
+        return (f"{n_units} subject(s): cluster-robust inference over subjects has "
+                f"{n_units - 1} degree(s) of freedom; at least {MIN_RESIDUAL_DF} are needed")
+    return None
+
+
+def _alone(base: dict, steps: list[dict], reason: str) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The steps taken so far and a "not estimable" intercept-only model saying why."""
+    model = [{**base, "term": "const", "status": "not estimable", "reason": reason,
+              "predictors": ""}]
+    return pd.DataFrame(steps, columns=STEP_COLUMNS), pd.DataFrame(model, columns=MODEL_COLUMNS)
+
+
+def _entry_order(d: pd.DataFrame, y: np.ndarray, predictors) -> tuple[dict, list[str]]:
+    """Each predictor's r and the entry order, by descending |r| (seed 003 §4.3.8)."""
     r = {p: (float(np.corrcoef(d[p], y)[0, 1]) if not spread_is_noise(d[p]) else math.nan)
          for p in predictors}
     order = sorted(predictors, key=lambda p: (-abs(r[p]) if np.isfinite(r[p]) else math.inf))
-    max_params = n_units - 1 if form == "subject" else n - MIN_RESIDUAL_DF
+    return r, order
+
+
+def _not_tried(r_p: float, X: np.ndarray, n_params: int, max_params: int, base: dict
+               ) -> str | None:
+    """Why a candidate model is not fitted, or None."""
+    singular = np.linalg.matrix_rank(np.column_stack([np.ones(base["n"]), X])) < n_params
+    if not np.isfinite(r_p) or singular or n_params > max_params:
+        return ("not tried: constant predictor" if not np.isfinite(r_p) else
+                "not tried: singular design (collinear with the predictors entered)"
+                if singular else
+                f"not tried: {n_params} parameters need more than "
+                f"{base['n_units']} {base['unit']}s")
+    return None
+
+
+def _step_forward(d: pd.DataFrame, y: np.ndarray, dv: str, groups, base: dict, entry_p: float,
+                  max_params: int, predictors) -> tuple[list[dict], list[str], str | None]:
+    """Forward steps (seed 003 §4.3.8): rows, predictors entered, exact-fit reason or None."""
+    r, order = _entry_order(d, y, predictors)
+    steps: list[dict] = []
     entered: list[str] = []
     r2_prev = 0.0
     for i, p in enumerate(order, start=1):
         cand = [*entered, p]
         row = {**base, "step": i, "predictor": p, "abs_r": abs(r[p]), "r": r[p],
                "entered": False, "note": ""}
-        X = d[cand].to_numpy(float)
-        singular = np.linalg.matrix_rank(np.column_stack([np.ones(n), X])) < len(cand) + 1
-        if not np.isfinite(r[p]) or singular or len(cand) + 1 > max_params:
-            row["note"] = ("not tried: constant predictor" if not np.isfinite(r[p]) else
-                           "not tried: singular design (collinear with the predictors entered)"
-                           if singular else
-                           f"not tried: {len(cand) + 1} parameters need more than "
-                           f"{n_units} {unit}s")
+        note = _not_tried(r[p], d[cand].to_numpy(float), len(cand) + 1, max_params, base)
+        if note is not None:
+            row["note"] = note
             steps.append(row)
             break
         fit = _fit(y, d[cand], groups)
         if spread_is_noise(fit.resid, y):
-            return alone(f"{' + '.join(cand)} fit {dv} exactly (the residual SD is at rounding "
-                         "noise): no test has an error term")
+            return steps, entered, (f"{' + '.join(cand)} fit {dv} exactly (the residual SD is "
+                                    "at rounding noise): no test has an error term")
         coef, se, pv = float(fit.params[p]), float(fit.bse[p]), float(fit.pvalues[p])
         row.update(coef=coef, se=se, t=float(fit.tvalues[p]), df=_df(fit), p=pv,
                    r2=float(fit.rsquared), r2_change=float(fit.rsquared - r2_prev),
@@ -135,9 +152,12 @@ def forward_stepwise(data: pd.DataFrame, dv: str, predictors=PREDICTORS, entry_p
             row["note"] = f"not entered (p ≥ {entry_p:g}); stepping stops"
             steps.append(row)
             break
-    if form == "thesis":
-        for s in steps:
-            s["note"] = f"{s['note']}; {THESIS_NOTE}"
+    return steps, entered, None
+
+
+def _final_model(y: np.ndarray, d: pd.DataFrame, entered: list[str], groups, base: dict,
+                 confidence: float, form: str) -> list[dict]:
+    """One row per term of the final model, with its F test on the inference df."""
     final = _fit(y, d[entered] if entered else None, groups)
     ci = np.asarray(final.conf_int(alpha=1 - confidence))
     params, bse = np.asarray(final.params), np.asarray(final.bse)
@@ -148,6 +168,7 @@ def forward_stepwise(data: pd.DataFrame, dv: str, predictors=PREDICTORS, entry_p
     # from F and the inference df explicitly: statsmodels' f_pvalue uses N − K unless fvalue,
     # which sets the cluster-robust df, was read first
     p_F = float(stats.f.sf(F, float(final.df_model), df_inf)) if entered else math.nan
+    model = []
     for j, term in enumerate(["const", *entered]):
         model.append({**base, "term": term, "coef": float(params[j]), "se": float(bse[j]),
                       "t": float(tvals[j]), "df": df_inf, "p": float(pvals[j]),
@@ -158,8 +179,36 @@ def forward_stepwise(data: pd.DataFrame, dv: str, predictors=PREDICTORS, entry_p
                       "predictors": " + ".join(entered), "status": status,
                       "reason": THESIS_NOTE if form == "thesis" else "",
                       "report": f"{term}: b = {float(params[j]):.4g} (SE {float(bse[j]):.2g}), "
-                                + t_report(float(tvals[j]), df_inf, float(pvals[j]), n=n_units,
-                                           unit=unit)
+                                + t_report(float(tvals[j]), df_inf, float(pvals[j]),
+                                           n=base["n_units"], unit=base["unit"])
                       + (f"; model {f_report(F, float(final.df_model), df_inf, p_F)}, "
                          f"R² = {final.rsquared:.2f}" if entered and j == 0 else "")})
+    return model
+
+
+def forward_stepwise(data: pd.DataFrame, dv: str, predictors=PREDICTORS, entry_p: float = 0.05,
+                     confidence: float = 0.95, form: str = "subject",
+                     subject: str = "subject") -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Steps taken and the final model's coefficients (one row per term) for ``dv``.
+
+    ``form``: ``"subject"`` (cluster-robust by ``data[subject]``, G − 1 df) or ``"thesis"``
+    (trial-level OLS); see the module notes.
+    """
+    d, groups, n_units = _complete_observations(data, dv, predictors, form, subject)
+    n = len(d)
+    unit = SUBJECT if form == "subject" else "trial"
+    base = {"dv": dv, "form": form, "unit": unit, "n_units": n_units, "n": n}
+    reason = _data_reason(d, dv, form, n_units)
+    if reason is not None:
+        return _alone(base, [], reason)
+    y = d[dv].to_numpy(float)
+    max_params = n_units - 1 if form == "subject" else n - MIN_RESIDUAL_DF
+    steps, entered, reason = _step_forward(d, y, dv, groups, base, entry_p, max_params,
+                                           predictors)
+    if reason is not None:
+        return _alone(base, steps, reason)
+    if form == "thesis":
+        for s in steps:
+            s["note"] = f"{s['note']}; {THESIS_NOTE}"
+    model = _final_model(y, d, entered, groups, base, confidence, form)
     return pd.DataFrame(steps, columns=STEP_COLUMNS), pd.DataFrame(model, columns=MODEL_COLUMNS)
