@@ -5,6 +5,7 @@ from __future__ import annotations
 import ast
 import json
 import os
+import tomllib
 from pathlib import Path
 
 import click
@@ -15,7 +16,7 @@ from click.testing import CliRunner
 from pipeline import registry
 from pipeline.cli import main
 from pipeline.render import Tables, table_html
-from pipeline.stages import all_stages
+from pipeline.stages import PACKAGES, all_stages
 
 PIPELINE = Path(__file__).resolve().parents[1] / "pipeline"
 
@@ -97,8 +98,9 @@ def test_register_refuses_a_second_stage_of_a_name_or_a_table(toy_stage):
 
 def test_nmes_stages_prints_the_declared_graph(tmp_path):
     text = run_cli(["stages"], tmp_path).output
-    assert [line.split(":")[0] for line in text.splitlines() if not line.startswith(" ")] == [
-        "read", "biodex", "cycling", "model", "stats"]
+    names = [line.split(":")[0] for line in text.splitlines() if not line.startswith(" ")]
+    assert names == [s.name for s in all_stages()]
+    assert names[:5] == ["read", "biodex", "cycling", "model", "stats"]      # the built-ins' order
     graph = {row["stage"]: row for row in json.loads(run_cli(["stages", "--json"], tmp_path).output)}
     # what each stage reads, from its code (docs/architecture.md): the model fits the Biodex
     # torque–angle and isokinetic tables and the cycling profiles; the statistics read both
@@ -139,6 +141,16 @@ def test_declared_inputs_match_the_tables_the_code_reads():
 #: Function-level imports allowed: heavy dependencies only some commands need (pyproject's
 #: import-linter comment). None today.
 LAZY_IMPORTS_ALLOWED: set[tuple[str, str]] = set()
+
+
+def test_every_stage_package_is_in_the_layers_contract():
+    """import-linter checks only the packages a contract names: a stage package left out of the
+    stage layer would be free to import another stage."""
+    config = tomllib.loads((PIPELINE.parent / "pyproject.toml").read_text())
+    layers = next(c for c in config["tool"]["importlinter"]["contracts"] if c["id"] == "layers")
+    stage_layer = next(layer for layer in layers["layers"] if "pipeline.biodex" in layer)
+    named = {part.strip() for part in stage_layer.split("|")}
+    assert {package.__name__ for package in PACKAGES} <= named
 
 
 def test_no_import_inside_a_function():
