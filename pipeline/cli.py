@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import click
@@ -29,7 +30,8 @@ from .runner import Context, output_folders, run_stages
 from .simulate import simulate_study
 from .stages import all_stages
 from .study import BIODEX_SESSIONS, is_cycling, load_usable_study, settings_reference
-from .tables import UserError
+from .provenance import run_record
+from .tables import UserError, output_errors, write_json
 from .validation import validate as run_validation
 
 __all__ = ["main"]
@@ -87,7 +89,14 @@ def run(study_dir: Path, processed_root: Path, reports_root: Path, quiet: bool):
     _, reports_dir = output_folders(study, processed_root, reports_root)
     ctx, out_dir = run_stages(study, all_stages(), processed_root, progress=not quiet)
     ctx.print_repeats()
+    started = time.perf_counter()
     report = build_report(out_dir, reports_dir, study.name)
+    ctx.timings_s["report"] = time.perf_counter() - started
+    with output_errors(reports_dir):    # how this run was made: outside the reproducible outputs
+        command = ["nmes", "run", str(study_dir), "--processed", str(processed_root),
+                   "--reports", str(reports_root), *(["--quiet"] if quiet else [])]
+        write_json(reports_dir / "run.json",
+                   run_record(command, study, out_dir, reports_dir, ctx.timings_s))
     if not quiet:
         n = len(study.trials)
         status = ctx.tables["qa"]["status"].value_counts()

@@ -38,7 +38,11 @@ class Tables:
         return self._cache[name]
 
     def settings(self) -> dict:
-        path = self.directory / "settings.json"
+        return self.document("settings.json")
+
+    def document(self, name: str) -> dict:
+        """A JSON file of the processed folder (``settings.json``, ``provenance.json``), or {}."""
+        path = self.directory / name
         return json.loads(path.read_text()) if path.is_file() else {}
 
 

@@ -13,6 +13,7 @@ import os
 import shutil
 import sys
 import tempfile
+import time
 import traceback
 from collections import OrderedDict
 from collections.abc import Sequence
@@ -24,6 +25,7 @@ import numpy as np
 import pandas as pd
 
 from . import io as rawio
+from .provenance import provenance
 from .qa import check, qa_rows, where_study
 from .registry import Stage
 from .study import Study
@@ -87,6 +89,7 @@ class Context:
     _recordings: OrderedDict = field(default_factory=OrderedDict)
     _repeats: dict[str, int] = field(default_factory=dict)
     cache_size: int = 8
+    timings_s: dict[str, float] = field(default_factory=dict)   # for run.json, never the tables
 
     def report_failure(self, trial_id: str, message: str) -> None:
         """One clear line on stderr and a record for the exit status. The same message for
@@ -233,6 +236,7 @@ def _run_into(study: Study, stages: Sequence[Stage], out_dir: Path, progress: bo
             ctx.stage_errors[stage.name] = message
             print(f"nmes: {message}", file=sys.stderr)
             continue
+        started = time.perf_counter()
         try:
             produced = stage.run(ctx)
         except Exception as exc:  # noqa: BLE001 - one stage's bug must not lose the others' work
@@ -246,6 +250,7 @@ def _run_into(study: Study, stages: Sequence[Stage], out_dir: Path, progress: bo
             qa_parts.append(qa_rows([check({"trial_id": "", "stage": stage.name}, "stage",
                                            "fail", message=message)]))
             continue
+        ctx.timings_s[stage.name] = time.perf_counter() - started
         unexpected = set(produced) - set(stage.provides) - {"qa"}
         if unexpected:
             raise RuntimeError(f"stage {stage.name} returned undeclared table(s) {unexpected}")
@@ -260,6 +265,7 @@ def _run_into(study: Study, stages: Sequence[Stage], out_dir: Path, progress: bo
     ctx.tables["qa"] = qa
     write_table(out_dir, "qa", qa)
     write_json(out_dir / "settings.json", {"study": study.name, **study.settings.as_dict()})
+    write_json(out_dir / "provenance.json", provenance(study))
     for stage in stages:
         if stage.finish is not None and stage.name not in ctx.stage_errors:
             stage.finish(ctx, out_dir)

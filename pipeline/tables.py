@@ -103,8 +103,8 @@ class UserError(Exception):
 MARKER = ".nmes-output.json"
 OUTPUT_KINDS = {"processed": "--processed", "reports": "--reports"}
 #: Files other than tables that nmes writes, per kind of folder.
-_OTHER_FILES = {"processed": frozenset({"settings.json", "stats.json"}),
-                "reports": frozenset({"index.html"})}
+_OTHER_FILES = {"processed": frozenset({"settings.json", "stats.json", "provenance.json"}),
+                "reports": frozenset({"index.html", "provenance.json", "run.json"})}
 #: A temporary file of :func:`atomic_write_bytes` left by an interrupted write:
 #: ``.<file>.<8 random characters of tempfile's alphabet>.tmp``.
 _TEMP_FILE = re.compile(r"\.(?P<file>.+)\.[a-z0-9_]{8}\.tmp")

@@ -68,10 +68,15 @@ def test_run_tiny_study(tiny_study, tmp_path):
 
 
 def test_rerun_gives_identical_bytes(tiny_study, tmp_path):
+    def outputs():     # run.json (paths, timings) is outside the promise, by design
+        digest = tree_digest(tmp_path / "processed") | tree_digest(tmp_path / "reports")
+        assert any(name.endswith("run.json") for name in digest)
+        return {name: h for name, h in digest.items() if not name.endswith("run.json")}
+
     assert run_cli(["run", str(tiny_study), "--quiet"], tmp_path).exit_code == 1
-    first = tree_digest(tmp_path / "processed") | tree_digest(tmp_path / "reports")
+    first = outputs()
     assert run_cli(["run", str(tiny_study), "--quiet"], tmp_path).exit_code == 1
-    second = tree_digest(tmp_path / "processed") | tree_digest(tmp_path / "reports")
+    second = outputs()
     assert first == second
     assert not any(".tmp" in name for name in first)
     # the stage commands recompute from processed/ and write the very same tables back

@@ -12,11 +12,13 @@ from __future__ import annotations
 import html
 from pathlib import Path
 
+import pandas as pd
+
 from ..render import Tables, table_html
 from ..stages import all_stages
 from ..tables import atomic_write_text, check_output_folder, claim_output_folder, output_errors
 
-__all__ = ["build_report", "overview_section", "qa_section", "sections"]
+__all__ = ["build_report", "overview_section", "provenance_section", "qa_section", "sections"]
 
 
 def overview_section(tables: Tables) -> str | None:
@@ -50,11 +52,41 @@ def qa_section(tables: Tables) -> str | None:
     return body
 
 
+def provenance_section(tables: Tables) -> str | None:
+    """What made the outputs (``provenance.json``, written by the run): versions, settings that
+    differ from the defaults, and the input files."""
+    record = tables.document("provenance.json")
+    if not record:
+        return None
+    commit = record.get("source_commit") or "not known (not run from a git checkout)"
+    versions = pd.DataFrame([{"software": "nmes", "version": record["nmes_version"]},
+                             {"software": "Python", "version": record["python"]},
+                             *({"software": k, "version": v}
+                               for k, v in record["libraries"].items())])
+    settings = pd.DataFrame(record["settings"])
+    changed = settings[settings["changed"]][["key", "value", "default"]].astype(str)
+    inputs = pd.DataFrame(record["inputs"])
+    total = int(inputs["bytes"].sum()) if len(inputs) else 0
+    size = f"{total / 1e6:.1f} MB" if total >= 1e5 else f"{total / 1e3:.1f} kB"
+    body = (f"<h2>Provenance</h2><p>nmes {html.escape(record['nmes_version'])}, source commit "
+            f"{html.escape(commit)}. The same record, with every setting in force and the "
+            "SHA-256 of every input file, is in <a href='provenance.json'>provenance.json</a>."
+            "</p>" + table_html(versions))
+    body += (f"<h3>Settings that differ from nmes's defaults ({len(changed)} of "
+             f"{len(settings)})</h3>" + (table_html(changed) if len(changed) else
+                                          "<p>None: every setting is nmes's default.</p>"))
+    body += (f"<h3>Inputs</h3><p>{len(inputs)} files, {size}: study.toml, "
+             "subjects.csv, trials.csv and every recording and calibration table they name "
+             "(sizes and SHA-256 in provenance.json).</p>")
+    return body
+
+
 def sections() -> list:
-    """The report's sections in order: overview, QA, every stage's sections, every appendix."""
+    """The report's sections in order: overview, QA, every stage's sections, every appendix,
+    provenance."""
     stages = all_stages()
     return [overview_section, qa_section, *(s for st in stages for s in st.report),
-            *(s for st in stages for s in st.appendix)]
+            *(s for st in stages for s in st.appendix), provenance_section]
 
 
 STYLE = """
@@ -82,4 +114,7 @@ def build_report(processed_dir: Path, reports_dir: Path, study_name: str) -> Pat
     claim_output_folder(reports_dir, "reports")
     with output_errors(reports_dir):
         atomic_write_text(path, page)
+        record = Path(processed_dir) / "provenance.json"
+        if record.is_file():       # beside the report, which links to it
+            atomic_write_text(Path(reports_dir) / "provenance.json", record.read_text())
     return path
