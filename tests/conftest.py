@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
+from click.testing import CliRunner
 
+from pipeline.cli import main
 from pipeline.io import write_ads, write_c1
 from pipeline.simulate.common import CalibrationTable, Transducer, values_to_counts
 
@@ -22,6 +25,16 @@ TORQUE = Transducer(slope=20.0, intercept=0.0)   # N·m per V
 ANGLE = Transducer(slope=20.0, intercept=80.0)   # deg per V
 CURRENT = Transducer(slope=50.0, intercept=0.0)  # mA per V
 CRANK = Transducer(slope=360.0 / 1024.0, intercept=0.0)
+
+
+def run_cli(args, cwd: Path):
+    """``nmes ARGS`` run from ``cwd`` through click's test runner (stdout and stderr apart)."""
+    old = os.getcwd()
+    os.chdir(cwd)
+    try:
+        return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+    finally:
+        os.chdir(old)
 
 
 def write_tiny_study(root: Path) -> Path:

@@ -4,30 +4,20 @@ from __future__ import annotations
 
 import ast
 import json
-import os
 import tomllib
 from pathlib import Path
 
 import click
 import pandas as pd
 import pytest
-from click.testing import CliRunner
 
 from pipeline import registry
-from pipeline.cli import main
 from pipeline.render import Tables, table_html
 from pipeline.stages import PACKAGES, all_stages
 
+from .conftest import run_cli
+
 PIPELINE = Path(__file__).resolve().parents[1] / "pipeline"
-
-
-def run_cli(args, cwd: Path):
-    old = os.getcwd()
-    os.chdir(cwd)
-    try:
-        return CliRunner().invoke(main, args, catch_exceptions=False)
-    finally:
-        os.chdir(old)
 
 
 # --- a toy stage, registered the way a new stage's package does it ------------------------------

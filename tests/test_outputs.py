@@ -20,14 +20,12 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from click.testing import CliRunner
 
 import pipeline
-from pipeline.cli import main
 from pipeline.study import load_study, study_name_problem
 from pipeline.tables import MARKER, is_nmes_file, write_table
 
-from .conftest import write_tiny_study
+from .conftest import run_cli, write_tiny_study
 
 FOREIGN = b"my own notes: not written by nmes\n"
 
@@ -35,15 +33,6 @@ FOREIGN = b"my own notes: not written by nmes\n"
 def tree_digest(root: Path) -> dict[str, str]:
     return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
             for p in sorted(root.rglob("*")) if p.is_file()}
-
-
-def run_cli(args, cwd: Path):
-    old = os.getcwd()
-    os.chdir(cwd)
-    try:
-        return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
-    finally:
-        os.chdir(old)
 
 
 def stderr_lines(result) -> list[str]:
@@ -324,7 +313,7 @@ def test_interrupted_run_keeps_the_previous_outputs(tiny_study, tmp_path, monkey
 
 def test_file_saved_into_the_folder_during_a_run_is_not_lost(tiny_study, tmp_path, monkeypatch):
     """The check is repeated at the swap: a file added while the run was working is refused."""
-    from pipeline import read, registry, runner
+    from pipeline import read, registry
 
     monkeypatch.setattr("pipeline.cli.all_stages", lambda: [read.STAGE])
     assert run_cli(["run", tiny_study, "--quiet"], cwd=tmp_path).exit_code == 0

@@ -5,28 +5,15 @@ from __future__ import annotations
 import hashlib
 import importlib.metadata
 import json
-import os
 import platform
-from pathlib import Path
 
-from click.testing import CliRunner
-
-from pipeline.cli import main
-
-
-def _run(args, cwd: Path):
-    old = os.getcwd()
-    os.chdir(cwd)
-    try:
-        return CliRunner().invoke(main, args, catch_exceptions=False)
-    finally:
-        os.chdir(old)
+from .conftest import run_cli
 
 
 def test_provenance_records_inputs_versions_and_changed_settings(tiny_study, tmp_path):
     (tiny_study / "study.toml").write_text('[study]\nname = "tiny"\n\n[qa]\n'
                                            "calibration_r2_biodex = 0.95\n")
-    assert _run(["run", str(tiny_study), "--quiet"], tmp_path).exit_code == 1  # its cycling trial
+    assert run_cli(["run", str(tiny_study), "--quiet"], tmp_path).exit_code == 1  # its cycling trial
     record = json.loads((tmp_path / "processed" / "tiny" / "provenance.json").read_text())
     # every file of the tiny study is an input, each with its own size and SHA-256
     files = sorted(p for p in tiny_study.rglob("*") if p.is_file())
@@ -50,7 +37,7 @@ def test_provenance_records_inputs_versions_and_changed_settings(tiny_study, tmp
 
 def test_reruns_elsewhere_give_the_same_bytes_and_run_json_says_where(tiny_study, tmp_path):
     for name in ("a", "b"):
-        result = _run(["run", str(tiny_study), "--processed", f"{name}/p", "--reports",
+        result = run_cli(["run", str(tiny_study), "--processed", f"{name}/p", "--reports",
                        f"{name}/r", "--quiet"], tmp_path)
         assert result.exit_code == 1
     for sub in ("p/tiny/provenance.json", "r/tiny/provenance.json", "r/tiny/index.html",
