@@ -21,7 +21,8 @@ import pandas as pd
 from . import __version__
 from .study import Study, settings_reference
 
-__all__ = ["LIBRARIES", "input_files", "provenance", "run_record", "sha256", "source_commit"]
+__all__ = ["LIBRARIES", "input_files", "provenance", "run_record", "settings_record", "sha256",
+           "source_commit"]
 
 #: The libraries whose versions are recorded: every one that computes a number in the outputs.
 LIBRARIES = ("numpy", "scipy", "pandas", "pyarrow", "statsmodels", "pingouin", "matplotlib",
@@ -77,7 +78,7 @@ def _versions() -> dict[str, str]:
     return found
 
 
-def _settings(study: Study) -> list[dict]:
+def settings_record(study: Study) -> list[dict]:
     """Every setting in force, ``changed`` where it differs from nmes's default."""
     values = study.settings.as_dict()
     rows = []
@@ -102,7 +103,7 @@ def provenance(study: Study) -> dict:
         "source_commit": source_commit(),
         "python": platform.python_version(),
         "libraries": _versions(),
-        "settings": _settings(study),
+        "settings": settings_record(study),
         "inputs": [{"file": p.relative_to(root).as_posix() if p.is_relative_to(root) else str(p),
                     "bytes": p.stat().st_size, "sha256": sha256(p)}
                    for p in input_files(study)],

@@ -48,3 +48,13 @@ def test_reruns_elsewhere_give_the_same_bytes_and_run_json_says_where(tiny_study
     assert run["command"][-5:] == ["--processed", "b/p", "--reports", "b/r", "--quiet"]
     assert set(run["stage_seconds"]) == {"read", "biodex", "cycling", "model", "stats", "report"}
     assert "run.json" not in (tmp_path / "b" / "r" / "tiny" / "index.html").read_text()
+
+
+def test_nmes_stats_updates_the_recorded_stats_settings(tiny_study, tmp_path):
+    assert run_cli(["run", str(tiny_study), "--quiet"], tmp_path).exit_code == 1
+    (tiny_study / "study.toml").write_text('[study]\nname = "tiny"\n\n[stats]\nconfidence = 0.9\n')
+    assert run_cli(["stats", str(tiny_study)], tmp_path).exit_code == 0
+    record = json.loads((tmp_path / "processed" / "tiny" / "provenance.json").read_text())
+    confidence = next(s for s in record["settings"] if s["key"] == "stats.confidence")
+    assert confidence == {"key": "stats.confidence", "value": 0.9, "default": 0.95,
+                          "changed": True}

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import click
 
+from ..provenance import settings_record
 from ..runner import rewrite_stage_tables
 from ..study import load_usable_study
 from ..tables import check_output_folder, read_table, write_json
@@ -46,6 +47,13 @@ def _record_stats_settings(processed: Path, study) -> None:
                    f"the statistics: run `nmes run {study.root}` to apply them", err=True)
     if recorded and recorded.get("stats") != current["stats"]:
         write_json(path, {**recorded, "stats": current["stats"]})
+        record_path = processed / "provenance.json"
+        if record_path.is_file():       # its [stats] settings too; the rest is the run's
+            record = json.loads(record_path.read_text())
+            fresh = {row["key"]: row for row in settings_record(study)}
+            record["settings"] = [fresh.get(row["key"], row) if row["key"].startswith("stats.")
+                                  else row for row in record["settings"]]
+            write_json(record_path, record)
 
 
 @click.command("stats")
