@@ -80,17 +80,16 @@ def _versions() -> dict[str, str]:
 
 def settings_record(study: Study) -> list[dict]:
     """Every setting in force, ``changed`` where it differs from nmes's default."""
+    def plain(v):                          # JSON has lists, not tuples
+        return list(v) if isinstance(v, tuple) else v
+
     values = study.settings.as_dict()
     rows = []
     for row in settings_reference():
         section, key = row["key"].split(".", 1)
-        value = values[section][key]
-        default = row["default"]
-        plain = list(value) if isinstance(value, tuple) else value
-        rows.append({"key": row["key"], "value": plain,
-                     "default": list(default) if isinstance(default, tuple) else default,
-                     "changed": plain != (list(default) if isinstance(default, tuple)
-                                          else default)})
+        value, default = plain(values[section][key]), plain(row["default"])
+        rows.append({"key": row["key"], "value": value, "default": default,
+                     "changed": value != default})
     return rows
 
 

@@ -29,7 +29,7 @@ from .provenance import provenance
 from .qa import check, qa_rows, where_study
 from .registry import Stage
 from .study import Study
-from .tables import (UserError, _umask, check_output_folder, claim_output_folder,
+from .tables import (UserError, current_umask, check_output_folder, claim_output_folder,
                      is_nmes_file, output_errors, read_table, write_json, write_marker,
                      write_table)
 
@@ -208,7 +208,7 @@ def run_stages(study: Study, stages: Sequence[Stage], processed_root: Path,
         final.parent.mkdir(parents=True, exist_ok=True)
         work = Path(tempfile.mkdtemp(prefix=f".{study.name}.", suffix=".tmp", dir=final.parent))
         try:
-            os.chmod(work, 0o777 & ~_umask())
+            os.chmod(work, 0o777 & ~current_umask())
             write_marker(work, "processed")
             ctx = _run_into(study, stages, work, progress)
             _replace_folder(work, final)

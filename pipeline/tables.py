@@ -24,11 +24,12 @@ from . import __version__
 from .registry import table_names
 
 __all__ = ["MARKER", "OUTPUT_KINDS", "UserError", "atomic_write_bytes", "atomic_write_text",
+           "current_umask",
            "check_output_folder", "claim_output_folder", "is_nmes_file", "marker_payload",
            "output_errors", "read_table", "write_json", "write_marker", "write_table"]
 
 
-def _umask() -> int:
+def current_umask() -> int:
     """The process's umask (read by setting and restoring it)."""
     mask = os.umask(0)
     os.umask(mask)
@@ -46,7 +47,7 @@ def atomic_write_bytes(path: Path, payload) -> None:
                 payload(handle)
             else:
                 handle.write(payload)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual permissions
+        os.chmod(tmp, 0o666 & ~current_umask())  # mkstemp makes 0600; give the usual permissions
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
