@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP_RUN := $(VENV)/.installed-run
 STAMP_TEST := $(VENV)/.installed-test
 
-.PHONY: run test lint bench example clean
+.PHONY: run test lint browser-deps bench example glossary clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -27,8 +27,19 @@ run: $(STAMP_RUN)
 DOCSTRING_CHECKED := pipeline/signal.py pipeline/io pipeline/muscle/curves.py \
 	pipeline/muscle/quadriceps.py pipeline/cycling/sync.py pipeline/cycling/kinetics.py
 
-test: $(STAMP_TEST) lint
+test: $(STAMP_TEST) lint browser-deps
 	$(BIN)/python -m pytest
+
+# The browser test of the report (tests/test_report_browser.py) needs Debian's chromium,
+# chromium-driver and poppler-utils: installed where missing; without apt-get as root that test skips.
+browser-deps:
+	@if command -v chromium >/dev/null && command -v chromedriver >/dev/null \
+		&& command -v pdftoppm >/dev/null; then :; \
+	elif command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ]; then \
+		{ apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+			chromium chromium-driver poppler-utils >/dev/null; } \
+		|| echo "make: could not install chromium, chromium-driver, poppler-utils: the browser test skips"; \
+	else echo "make: no apt-get as root for chromium, chromium-driver, poppler-utils: the browser test skips"; fi
 
 # The layers (pyproject's import-linter contracts) and the docstrings.
 lint: $(STAMP_TEST)
@@ -42,6 +53,11 @@ bench: $(STAMP_RUN)
 example: $(STAMP_RUN)
 	rm -rf raw/example
 	$(BIN)/nmes simulate raw/example --subjects 5 --seed 2026 --scale small
+
+# The report's column tooltips: docs/methods.md's column definitions into the package
+# (pipeline/report/column_definitions.json); tests/test_glossary.py fails when they are stale.
+glossary: $(STAMP_RUN)
+	$(BIN)/python -m pipeline.report.glossary docs/methods.md
 
 clean:
 	rm -rf processed reports .pytest_cache

@@ -24,7 +24,17 @@ if TYPE_CHECKING:  # types only: the registry sits below everything it describes
     import click
     import pandas as pd
 
-__all__ = ["Stage", "register", "registered", "table_names", "unregister"]
+__all__ = ["KeyResult", "Stage", "register", "registered", "table_names", "unregister"]
+
+
+@dataclass(frozen=True)
+class KeyResult:
+    """One headline of the report's "Key results": what was analysed, the finding (HTML), and
+    the text of the heading where its details are (the link target)."""
+
+    analysis: str
+    finding: str
+    heading: str
 
 
 @dataclass(frozen=True)
@@ -52,8 +62,12 @@ class Stage:
         ``finish(ctx, out_dir)`` writes anything else the stage owns (e.g. ``stats.json``) once
         every table is written.
     report : tuple of callable
-        Report sections, each ``section(tables)`` → HTML or ``None`` (its tables are missing),
-        where ``tables`` is a :class:`pipeline.render.Tables`; shown in stage order.
+        Report sections, each ``section(report)`` → HTML or ``None`` (its tables are missing),
+        where ``report`` is a :class:`pipeline.render.Report`; shown in stage order. A section
+        starts with its ``<h2>`` heading; its ``<h3>`` subsections become collapsible.
+    key_results : tuple of callable
+        Each ``key_results(report)`` → a list of :class:`KeyResult`: the headline numbers the
+        report's first section shows, each linking to the heading it comes from.
     appendix : tuple of callable
         Report sections shown after every stage's ``report`` sections (e.g. raw signals).
     commands : tuple of click.Command
@@ -70,6 +84,7 @@ class Stage:
     settings: tuple[str, ...] = ()
     finish: Callable[[Any, Path], None] | None = None
     report: tuple[Callable[[Any], str | None], ...] = ()
+    key_results: tuple[Callable[[Any], list[KeyResult]], ...] = ()
     appendix: tuple[Callable[[Any], str | None], ...] = ()
     commands: tuple[click.Command, ...] = ()
     summary: str = ""

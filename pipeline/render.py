@@ -1,28 +1,174 @@
-"""What the report's sections share: read-only access to the processed tables and the HTML of a
-table or a figure.
+"""What the report's sections share: read-only access to the processed tables, and the HTML of
+a table or a numbered figure (docs/methods.md §11).
 
-Figures are PNG embedded as base64, so the report is one self-contained file; PNG metadata is
-stripped so that the same tables give the same bytes. This module imports no section: every
-stage's report section imports it (docs/architecture.md).
+Every section is ``section(report)`` → HTML or ``None``, where ``report`` is a :class:`Report`:
+the study's tables (``report.get(name)``), one colour per subject, and the two builders
+:meth:`Report.table` (a scrolling box with readable headers, each column's definition as a
+tooltip, numbers rounded to their precision, a link to the table's CSV) and
+:meth:`Report.figure` (a numbered ``<figure>`` with its caption; the PNG embedded so that the
+report is one file, and the same figure kept as SVG and PDF for a manuscript). Metadata that
+would change between runs is stripped, so the same tables give the same bytes. This module
+imports no section: every stage's report section imports it (docs/architecture.md).
 """
 
 from __future__ import annotations
 
 import base64
+import dataclasses
 import html
 import io
 import json
+import math
+import os
+import re
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import datetime, timezone
 from pathlib import Path
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+from PIL import Image  # noqa: E402  (matplotlib's own dependency)
 
 from .tables import read_table  # noqa: E402
 
-__all__ = ["Tables", "figure_html", "table_html"]
+__all__ = ["FigureFile", "Report", "Tables", "column_label", "display_points", "format_p",
+           "format_values", "number_figures", "slug", "source_date"]
+
+# The same SVG ids and no dates inside the vector files: same tables, same bytes.
+matplotlib.rcParams["svg.hashsalt"] = "nmes"
+matplotlib.rcParams["savefig.dpi"] = 100
+
+#: Unit suffixes of nmes's column names (docs/output-layout.md) and how a header shows them;
+#: the longest suffix that matches wins.
+UNITS = {
+    "nm_per_s": "N·m/s", "per_s": "1/s", "nm": "N·m", "ms": "ms", "s": "s", "min": "min",
+    "deg": "°", "dps": "°/s", "w": "W", "n": "N", "hz": "Hz", "pct": "%", "percent": "%",
+    "m": "m", "mm": "mm", "ma": "mA", "v": "V", "kg": "kg", "rpm": "rpm", "ppm": "ppm",
+}
+_SUFFIXES = sorted(UNITS, key=len, reverse=True)
+
+#: Subject colours: one per subject, in the study's subject order, throughout the report.
+SUBJECT_PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
+                   "#7f7f7f", "#bcbd22", "#17becf")
+
+
+def source_date() -> datetime | None:
+    """``SOURCE_DATE_EPOCH`` (the reproducible-builds convention) as a UTC time, or ``None``."""
+    epoch = os.environ.get("SOURCE_DATE_EPOCH", "").strip()
+    if not epoch.isdigit():
+        return None
+    return datetime.fromtimestamp(int(epoch), tz=timezone.utc)
+
+
+def slug(text: str) -> str:
+    """An HTML id from a heading's text: lower case, ASCII letters and digits joined by '-'."""
+    plain = re.sub(r"<[^>]+>", "", text)
+    ascii_ = html.unescape(plain).encode("ascii", "ignore").decode().lower()
+    return re.sub(r"[^a-z0-9]+", "-", ascii_).strip("-") or "section"
+
+
+def column_label(name: str) -> str:
+    """A readable header from a column name: ``net_torque_nm`` → "net torque [N·m]"."""
+    for suffix in _SUFFIXES:
+        if name.endswith("_" + suffix) and len(name) > len(suffix) + 1:
+            stem = name[:-len(suffix) - 1]
+            return f"{stem.replace('_', ' ')} [{UNITS[suffix]}]"
+    return name.replace("_", " ")
+
+
+def format_p(p: float) -> str:
+    """A p value in APA style: three decimals without the leading zero, "< .001" below that."""
+    if not np.isfinite(p):
+        return ""
+    if p < 0.001:
+        return "< .001"
+    return f"{p:.3f}".lstrip("0") if p < 1 else "1.000"
+
+
+def _decimals(name: str) -> int | None:
+    """Decimals a column is shown with (docs/methods.md §11.2), or None: three significant
+    figures."""
+    if name in ("p", "mauchly_p") or name.startswith("p_") or name.endswith("_p"):
+        return -1                                   # APA p
+    if name in ("r", "pearson_r") or name.startswith(("pearson_r", "r_")) or name == "corr":
+        return 2
+    if name.startswith("calibration_r2"):
+        return 5                                    # the lab's floors are 0.999 and above
+    if name in ("r2", "eps_gg", "np2", "ng2", "mauchly_w") or name.startswith("r2"):
+        return 3
+    if name in ("F", "t", "cohen_d") or name.startswith("t_"):
+        return 2
+    if name.startswith(("sync_", "c1_")) and name.endswith("_ms"):
+        return 2                                    # sub-sample: interpolated crossings
+    for suffix, places in (("_ms", 0), ("_deg", 1), ("_dps", 1), ("_pct", 1), ("_percent", 1),
+                           ("_s", 3), ("_hz", 1), ("_mm", 1), ("_m", 4), ("_ma", 1),
+                           ("_nm", 2), ("_w", 1), ("_n", 1), ("_v", 3)):
+        if name.endswith(suffix):
+            return places
+    return None
+
+
+def _significant(v: float, digits: int = 3) -> str:
+    if v == 0:
+        return "0"
+    magnitude = math.floor(math.log10(abs(v)))
+    if magnitude >= digits - 1:
+        return f"{v:.0f}"
+    return f"{v:.{digits - 1 - magnitude}f}"
+
+
+def format_values(values: pd.Series, name: str) -> list[str]:
+    """Each value of one column as text: blank when missing, numbers to their precision."""
+    if pd.api.types.is_bool_dtype(values.dtype):
+        return ["" if pd.isna(v) else ("yes" if v else "no") for v in values]
+    if pd.api.types.is_integer_dtype(values.dtype):
+        return ["" if pd.isna(v) else str(int(v)) for v in values]
+    if pd.api.types.is_float_dtype(values.dtype):
+        places = _decimals(name)
+        out = []
+        for v in values.to_numpy(dtype=float, na_value=np.nan):
+            if not np.isfinite(v):
+                out.append("" if np.isnan(v) else ("∞" if v > 0 else "−∞"))
+            elif places == -1:
+                out.append(format_p(v))
+            elif name.startswith(("df", "n_")) and float(v).is_integer():
+                out.append(str(int(v)))
+            elif places is None:
+                out.append(_significant(v))
+            else:
+                out.append(f"{v:.{places}f}")
+        return [s.replace("-", "−", 1) if s.startswith("-") else s for s in out]
+    return ["" if v is None or (not isinstance(v, str) and pd.isna(v)) else str(v)
+            for v in values]
+
+
+def _code_spans(text: str) -> str:
+    """HTML-escaped text with `backticked` spans as <code>."""
+    return re.sub(r"`([^`]+)`", r"<code>\1</code>", html.escape(text))
+
+
+def display_points(x: np.ndarray, y: np.ndarray, n: int = 1600) -> tuple[np.ndarray, np.ndarray]:
+    """At most about ``n`` points of a line for display: in each of ``n // 2`` equal runs of
+    samples its minimum and maximum, in time order, so that spikes and the envelope stay
+    visible (a screen shows no more; docs/methods.md §11.3)."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    if len(x) <= n:
+        return x, y
+    runs = n // 2
+    edges = np.linspace(0, len(x), runs + 1).astype(int)
+    width = int(np.diff(edges).max())
+    index = np.minimum(edges[:-1, None] + np.arange(width)[None, :], edges[1:, None] - 1)
+    block = y[index]
+    filled = np.where(np.isnan(block), np.inf, block)
+    lo = index[np.arange(runs), np.argmin(filled, axis=1)]
+    hi = index[np.arange(runs), np.argmax(np.where(np.isnan(block), -np.inf, block), axis=1)]
+    keep = np.sort(np.stack([lo, hi], axis=1), axis=1).ravel()
+    return x[keep], y[keep]
 
 
 class Tables:
@@ -46,19 +192,177 @@ class Tables:
         return json.loads(path.read_text()) if path.is_file() else {}
 
 
-def figure_html(fig, alt: str) -> str:
+@dataclass(frozen=True)
+class FigureFile:
+    """One numbered figure of the report and its vector files' bytes."""
+
+    number: int
+    name: str
+    caption: str
+    svg: bytes
+    pdf: bytes
+
+    @property
+    def stem(self) -> str:
+        return f"{self.number:02d}-{self.name}"
+
+
+#: A section's figures are numbered 1, 2, … within it and written as these tokens; the page
+#: renumbers them in document order (:func:`number_figures`), so sections can be built apart.
+_NUMBER, _STEM = "\x00fig{}\x00", "\x00stem{}\x00"
+_TOKEN = re.compile("\x00(fig|stem)(\\d+)\x00")
+
+
+def number_figures(body: str, figures: list[FigureFile], offset: int
+                   ) -> tuple[str, list[FigureFile]]:
+    """A section's HTML and figures with its local figure numbers ``k`` made ``offset + k``."""
+    def number(match: re.Match) -> str:
+        n = offset + int(match.group(2))
+        return str(n) if match.group(1) == "fig" else f"{n:02d}"
+    return (_TOKEN.sub(number, body),
+            [dataclasses.replace(f, number=offset + f.number) for f in figures])
+
+
+def _svg_bytes(fig) -> bytes:
     buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=90, metadata={"Software": None})
-    plt.close(fig)
-    data = base64.b64encode(buffer.getvalue()).decode("ascii")
-    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}">'
+    fig.savefig(buffer, format="svg", metadata={"Date": None})
+    return buffer.getvalue()
 
 
-def table_html(frame: pd.DataFrame, float_format: str = "{:.4g}", max_rows: int = 500) -> str:
-    shown = frame.head(max_rows)
-    text = shown.to_html(index=False, na_rep="", border=0, classes="data",
-                         float_format=lambda v: float_format.format(v), escape=True)
-    if len(frame) > max_rows:
-        text += f"<p class='note'>First {max_rows} of {len(frame)} rows; the full table is in " \
-                "processed/.</p>"
-    return text
+def _pdf_bytes(fig) -> bytes:
+    date = source_date()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="pdf", metadata={"CreationDate": date, "ModDate": date})
+    return buffer.getvalue()
+
+
+def _png_data(fig, dpi: int) -> tuple[str, int, int]:
+    """The figure as a palette PNG (base64), its width and height in pixels."""
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi, metadata={"Software": None})
+    image = Image.open(io.BytesIO(buffer.getvalue())).convert("RGB")
+    # 64 colours without dithering: line art loses nothing visible and three quarters of its
+    # bytes (octree: a tenth of median cut's time)
+    small = image.quantize(colors=64, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
+    out = io.BytesIO()
+    small.save(out, format="png")
+    return base64.b64encode(out.getvalue()).decode("ascii"), image.width, image.height
+
+
+class Report:
+    """What a report section is given: the study's processed tables and the figure and table
+    builders.
+
+    Parameters
+    ----------
+    tables : Tables
+        The study's processed tables.
+    csv_href : str
+        The relative link from the report to the processed folder (``../../processed/<study>``
+        in the default layout), ending without a slash.
+    definitions : callable, optional
+        ``definitions(table, column)`` → the column's definition from docs/methods.md, or None.
+    """
+
+    def __init__(self, tables: Tables, csv_href: str = "",
+                 definitions: Callable[[str | None, str], str | None] | None = None):
+        self.tables = tables
+        self.csv_href = csv_href.rstrip("/")
+        self.definitions = definitions or (lambda table, column: None)
+        self.figures: list[FigureFile] = []
+        self._subjects: list[str] | None = None
+
+    # --- the processed tables -------------------------------------------------------------
+    def get(self, name: str) -> pd.DataFrame | None:
+        return self.tables.get(name)
+
+    def settings(self) -> dict:
+        return self.tables.settings()
+
+    def document(self, name: str) -> dict:
+        return self.tables.document(name)
+
+    # --- subjects ---------------------------------------------------------------------------
+    def subjects(self) -> list[str]:
+        """The study's subjects in inventory order."""
+        if self._subjects is None:
+            inventory = self.get("inventory")
+            self._subjects = ([] if inventory is None else
+                              [str(s) for s in dict.fromkeys(inventory["subject"])])
+        return self._subjects
+
+    def subject_colour(self, subject: str) -> str:
+        """The subject's colour, the same in every figure of the report."""
+        subjects = self.subjects()
+        index = subjects.index(subject) if subject in subjects else len(subjects)
+        return SUBJECT_PALETTE[index % len(SUBJECT_PALETTE)]
+
+    # --- builders -----------------------------------------------------------------------------
+    def figure(self, fig, name: str, caption: str, dpi: int = 90) -> str:
+        """A numbered ``<figure>``: the PNG embedded, SVG and PDF kept for ``figures/``.
+
+        ``name`` is a file-name stem (letters, digits and '-'); ``caption`` is HTML-escaped
+        text saying what is shown, its units and n (backticks become code)."""
+        local = len(self.figures) + 1
+        engine = fig.get_layout_engine()
+        if engine is not None:      # lay out once, not once per file: a third of the time
+            engine.execute(fig)
+            fig.set_layout_engine("none")
+        png, width, height = _png_data(fig, dpi)
+        record = FigureFile(local, slug(name), caption, _svg_bytes(fig), _pdf_bytes(fig))
+        plt.close(fig)
+        self.figures.append(record)
+        number, stem = _NUMBER.format(local), _STEM.format(local) + "-" + record.name
+        files = (f"<a href='figures/{stem}.svg'>SVG</a>, "
+                 f"<a href='figures/{stem}.pdf'>PDF</a>")
+        return (f"<figure id='fig-{number}'><img alt='Figure {number}' width='{width}' "
+                f"height='{height}' src='data:image/png;base64,{png}'><figcaption>"
+                f"<b>Figure {number}.</b> {_code_spans(caption)} <span class='note'>({files})"
+                "</span></figcaption></figure>")
+
+    def table(self, frame: pd.DataFrame, name: str | None = None, caption: str | None = None,
+              max_rows: int = 500, labels: dict[str, str] | None = None) -> str:
+        """A table in its own scrolling box, with readable headers and rounded numbers.
+
+        Parameters
+        ----------
+        frame : DataFrame
+            What to show (its index is not shown).
+        name : str, optional
+            The processed table it comes from: its CSV is linked and its columns' definitions
+            are the headers' tooltips.
+        caption : str, optional
+            Text above the table (HTML-escaped; backticks become code).
+        max_rows : int
+            Rows shown; the rest are in the CSV.
+        labels : dict, optional
+            Headers to use instead of :func:`column_label`'s.
+        """
+        labels = labels or {}
+        shown = frame.head(max_rows).reset_index(drop=True)
+        head = []
+        for column in shown.columns:
+            column = str(column)
+            definition = self.definitions(name, column)
+            tip = f"{column}: {definition}" if definition else column
+            head.append(f"<th title='{html.escape(tip)}'>"
+                        f"{html.escape(labels.get(column, column_label(column)))}</th>")
+        cells = [format_values(shown[c], str(c)) for c in shown.columns]
+        numeric = [pd.api.types.is_numeric_dtype(shown[c].dtype)
+                   and not pd.api.types.is_bool_dtype(shown[c].dtype) for c in shown.columns]
+        rows = []
+        for i in range(len(shown)):
+            rows.append("<tr>" + "".join(
+                f"<td class='num'>{column[i]}</td>" if num else f"<td>{_code_spans(column[i])}</td>"
+                for column, num in zip(cells, numeric)) + "</tr>")
+        source = ""
+        if name:
+            more = (f"first {max_rows} of {len(frame)} rows; " if len(frame) > max_rows else "")
+            source = (f"<p class='table-source'>{more}table <a href='{self.csv_href}/{name}.csv'>"
+                      f"{name}.csv</a></p>")
+        elif len(frame) > max_rows:
+            source = f"<p class='table-source'>First {max_rows} of {len(frame)} rows.</p>"
+        title = f"<p class='table-caption'>{_code_spans(caption)}</p>" if caption else ""
+        return (f"{title}<div class='table-scroll'><table class='data'><thead><tr>"
+                f"{''.join(head)}</tr></thead><tbody>{''.join(rows)}</tbody></table></div>"
+                f"{source}")

@@ -25,7 +25,8 @@ from .registry import table_names
 
 __all__ = ["MARKER", "OUTPUT_KINDS", "UserError", "atomic_write_bytes", "atomic_write_text",
            "current_umask",
-           "check_output_folder", "claim_output_folder", "is_nmes_file", "marker_payload",
+           "check_output_folder", "claim_output_folder", "is_figure_file", "is_nmes_file",
+           "marker_payload",
            "output_errors", "read_table", "write_json", "write_marker", "write_table"]
 
 
@@ -111,6 +112,30 @@ _OTHER_FILES = {"processed": frozenset({"settings.json", "stats.json", "provenan
 _TEMP_FILE = re.compile(r"\.(?P<file>.+)\.[a-z0-9_]{8}\.tmp")
 
 
+#: A report figure's vector file: ``NN-name.svg`` or ``.pdf`` in ``reports/<study>/figures/``.
+_FIGURE_FILE = re.compile(r"\d{2,}-[a-z0-9-]+\.(svg|pdf)")
+
+
+def is_figure_file(name: str) -> bool:
+    """Whether ``name`` is a file nmes writes in a report's ``figures/`` folder (or an
+    interrupted atomic write of one)."""
+    temp = _TEMP_FILE.fullmatch(name)
+    return bool(_FIGURE_FILE.fullmatch(temp["file"] if temp else name))
+
+
+def _is_nmes_entry(kind: str, entry: os.DirEntry) -> bool:
+    """A file nmes writes, or (reports) the ``figures/`` folder holding only figure files."""
+    if entry.is_file(follow_symlinks=False):
+        return is_nmes_file(kind, entry.name)
+    if kind != "reports" or entry.name != "figures" or not entry.is_dir(follow_symlinks=False):
+        return False
+    try:
+        return all(e.is_file(follow_symlinks=False) and is_figure_file(e.name)
+                   for e in os.scandir(entry.path))
+    except OSError:
+        return False
+
+
 def is_nmes_file(kind: str, name: str) -> bool:
     """Whether ``name`` is a file nmes writes in an output folder of ``kind`` ("processed" or
     "reports"): the marker, a table's ``.parquet``/``.csv``, ``settings.json``, ``stats.json``
@@ -174,7 +199,7 @@ def check_output_folder(folder: Path, kind: str) -> bool:
     except OSError as exc:
         raise UserError(f"cannot read {folder}: {exc.strerror or exc}") from None
     foreign = [e.name + ("/" if e.is_dir(follow_symlinks=False) else "") for e in entries
-               if not (is_nmes_file(kind, e.name) and e.is_file(follow_symlinks=False))]
+               if not _is_nmes_entry(kind, e)]
     if foreign:
         shown = ", ".join(foreign[:3]) + (f" and {len(foreign) - 3} more" if len(foreign) > 3
                                           else "")

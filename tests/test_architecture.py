@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 from pipeline import registry
-from pipeline.render import Tables, table_html
+from pipeline.render import Report
 from pipeline.stages import PACKAGES, all_stages
 
 from .conftest import run_cli
@@ -28,9 +28,10 @@ def _count_sessions(ctx) -> dict[str, pd.DataFrame]:
     return {"toy_session_counts": counts}
 
 
-def _toy_section(tables: Tables) -> str | None:
-    counts = tables.get("toy_session_counts")
-    return None if counts is None else "<h2>Toy sessions</h2>" + table_html(counts)
+def _toy_section(report: Report) -> str | None:
+    counts = report.get("toy_session_counts")
+    return None if counts is None else "<h2>Toy sessions</h2>" + report.table(
+        counts, name="toy_session_counts")
 
 
 @click.command("toy")
@@ -61,10 +62,11 @@ def test_a_registered_stage_runs_reports_and_adds_its_command(toy_stage, tiny_st
     assert dict(zip(counts["session"], counts["n_trials"])) == expected.to_dict()
     assert expected.to_dict() == {"cycling2": 1, "isometric": 2}
     page = (tmp_path / "reports" / "tiny" / "index.html").read_text()
-    assert "<h2>Toy sessions</h2>" in page
+    assert "<h2 id='toy-sessions'>Toy sessions</h2>" in page
+    assert "<a href='#toy-sessions'>Toy sessions</a>" in page          # in the contents
     # after every built-in stage's section, before the appendix (raw signals)
-    assert page.index("<h2>Toy sessions</h2>") > page.index("<h2>Quality checks</h2>")
-    assert page.index("<h2>Toy sessions</h2>") < page.index("<h2>Raw signals</h2>")
+    assert page.index(">Toy sessions</h2>") > page.index(">Quality checks</h2>")
+    assert page.index(">Toy sessions</h2>") < page.index(">Raw signals</h2>")
     assert "toy" in run_cli(["--help"], tmp_path).output
     assert run_cli(["toy"], tmp_path).output == "hello from the toy stage\n"
     listed = json.loads(run_cli(["stages", "--json"], tmp_path).output)

@@ -236,7 +236,7 @@ def test_old_style_output_folders_are_adopted(tiny_study, tmp_path, read_stage_o
          *(f"{t}.{e}" for t in ("inventory", "qa", "signal_previews") for e in ("parquet", "csv"))])
     assert len(pd.read_parquet(processed / "inventory.parquet")) == 3
     assert sorted(p.name for p in reports.iterdir()) == sorted(
-        [MARKER, "index.html", "provenance.json", "run.json"])
+        [MARKER, "figures", "index.html", "provenance.json", "run.json"])
     assert "nmes report: tiny" in (reports / "index.html").read_text()
     for folder, kind in ((processed, "processed"), (reports, "reports")):
         marker = json.loads((folder / MARKER).read_text())

@@ -30,7 +30,7 @@ def test_provenance_records_inputs_versions_and_changed_settings(tiny_study, tmp
     assert changed["qa.calibration_r2_biodex"]["value"] == 0.95
     assert changed["qa.calibration_r2_biodex"]["default"] == 0.999
     page = (tmp_path / "reports" / "tiny" / "index.html").read_text()
-    assert "<h2>Provenance</h2>" in page and "href='provenance.json'" in page
+    assert ">Provenance</h2>" in page and "href='provenance.json'" in page
     assert (tmp_path / "reports" / "tiny" / "provenance.json").read_bytes() == \
         (tmp_path / "processed" / "tiny" / "provenance.json").read_bytes()
 

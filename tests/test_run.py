@@ -51,9 +51,9 @@ def test_run_tiny_study(tiny_study, tmp_path):
     assert flagged["message"].str.contains("stimulation never stops").all()
     html = (tmp_path / "reports" / "tiny" / "index.html").read_text()
     for heading in ("Overview", "Quality checks", "Raw signals", "Inventory"):
-        assert f"<h2>{heading}</h2>" in html
-    raw_figures = html.split("<h2>Raw signals</h2>")[1].split("<h2>")[0]
-    assert raw_figures.count("data:image/png;base64") == 2  # one per subject × session
+        assert f">{heading}</h2>" in html
+    raw_figures = html.split(">Raw signals</h2>")[1].split("<h2")[0]
+    assert raw_figures.count("data:image/png;base64") == 2  # one per session
     assert tree_digest(tiny_study) == before
 
 

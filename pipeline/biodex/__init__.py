@@ -13,4 +13,5 @@ __all__ = ["STAGE"]
 STAGE = register(Stage(
     name="biodex", run=stage.run, requires=("inventory",), provides=stage.STAGE_TABLES,
     settings=("biodex", "filter", "qa"), report=(report.biodex_section,),
+    key_results=(report.key_results,),
     summary="Biodex trials: timing, weight and passive torque, net torque, fatigue"))

@@ -46,5 +46,6 @@ __all__ = ["STAGE"]
 STAGE = register(Stage(
     name="cycling", run=stage.run, requires=("inventory",), provides=stage.TABLES,
     settings=("cycling", "filter", "qa"), report=(report.cycling_section,),
+    key_results=(report.key_results,),
     commands=(commands.residuals,),
     summary="FES cycling: clock sync, pedal forces, crank torque, power, firing angles"))

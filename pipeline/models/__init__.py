@@ -13,5 +13,6 @@ __all__ = ["STAGE"]
 
 STAGE = register(Stage(
     name="model", run=stage.run, optional=stage.INPUTS, provides=stage.PROVIDES,
-    report=(report.model_section,), commands=(commands.model,),
+    report=(report.model_section,), key_results=(report.key_results,),
+    commands=(commands.model,),
     summary="muscle models fitted to and compared with the measured curves"))

@@ -5,52 +5,121 @@ from __future__ import annotations
 import html
 
 import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
 
-from ..render import Tables, figure_html, table_html
+from ..render import Report, display_points
 
 __all__ = ["inventory_section", "signals_section"]
 
+#: Below this peak-to-peak range a channel is drawn on at least this span, so that a constant
+#: signal's noise is not blown up to fill its panel (the knee angle of an isometric trial).
+MIN_SPAN = {"N·m": 5.0, "mA": 10.0, "V": 1.0, "deg": 10.0, "N": 10.0, "rpm": 5.0, "A": 0.5,
+            "count": 1.0}
 
-def signals_section(tables: Tables) -> str | None:
-    previews = tables.get("signal_previews")
+
+def _channel_label(computer: str, channel: str) -> str:
+    return channel if computer == "main" else f"C1 {channel}"
+
+
+def _session_figure(report: Report, session: str, frame: pd.DataFrame):
+    """One panel per channel that varies, each subject's trial in the subject's colour; returns
+    (figure or None, the flat channels' labels)."""
+    keys = list(frame[["computer", "channel"]].drop_duplicates().itertuples(index=False,
+                                                                          name=None))
+    spans = frame.groupby(["computer", "channel"], sort=False)["value"].agg(
+        lambda v: float(np.nanmax(v) - np.nanmin(v)) if v.notna().any() else 0.0)
+    flat = [k for k in keys if spans[k] == 0.0]
+    drawn = [k for k in keys if k not in flat]
+    if not drawn:
+        return None, flat
+    n_cols = 2 if len(drawn) > 3 else 1
+    n_rows = -(-len(drawn) // n_cols)
+    height = 1.35 * n_rows + 0.9
+    fig, axes = plt.subplots(n_rows, n_cols, figsize=(10, height), squeeze=False, sharex=True)
+    # fixed margins: a layout engine over a dozen axes costs seconds per figure
+    fig.subplots_adjust(left=0.09, right=0.985, top=1 - 0.55 / height, bottom=0.5 / height,
+                        hspace=0.55, wspace=0.25)
+    subjects = list(frame["subject"].unique())
+    for ax, (computer, channel) in zip(axes.ravel(), drawn):
+        part = frame[(frame["computer"] == computer) & (frame["channel"] == channel)]
+        for subject, g in part.groupby("subject", sort=False):
+            x, y = display_points(g["time_s"].to_numpy(), g["value"].to_numpy(), 1200)
+            ax.plot(x, y, lw=0.6, color=report.subject_colour(subject), label=subject)
+        unit = part["unit"].iloc[0]
+        low, high = float(np.nanmin(part["value"])), float(np.nanmax(part["value"]))
+        floor = MIN_SPAN.get(unit, 0.0)
+        if high - low < floor:
+            mid = (high + low) / 2
+            ax.set_ylim(mid - floor / 2, mid + floor / 2)
+        ax.set_ylabel(f"{_channel_label(computer, channel)} [{unit}]", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.locator_params(axis="y", nbins=3)
+    for ax in axes.ravel()[len(drawn):]:
+        ax.set_visible(False)
+    for ax in axes.ravel()[:len(drawn)][-n_cols:]:     # the lowest drawn axes of each column
+        ax.set_xlabel("time from the trial's first sample [s]", fontsize=8)
+        ax.xaxis.set_tick_params(labelbottom=True)
+    handles = [plt.Line2D([], [], color=report.subject_colour(s), lw=1.5) for s in subjects]
+    fig.legend(handles, subjects, loc="upper center", ncol=min(len(subjects), 10), fontsize=8,
+               frameon=False, bbox_to_anchor=(0.5, 1.0))
+    return fig, flat
+
+
+def signals_section(report: Report) -> str | None:
+    """Per session, the first readable trial of each subject, calibrated and decimated; channels
+    that are constant in every trial shown are named, not drawn."""
+    previews = report.get("signal_previews")
     if previews is None or previews.empty:
         return None
-    parts = ["<h2>Raw signals</h2><p>One trial per subject and session, calibrated, decimated "
-             "for display.</p>"]
-    for trial_id, trial in previews.groupby("trial_id", sort=False):
-        keys = list(dict.fromkeys(zip(trial["computer"], trial["channel"])))
-        n_rows = (len(keys) + 1) // 2
-        # one time axis (only the bottom row labelled) and few y ticks: text is what costs
-        fig, axes = plt.subplots(n_rows, 2, figsize=(10, 1.15 * n_rows + 0.5), squeeze=False,
-                                 sharex=True)
-        # Fixed margins: tight_layout on a dozen axes costs seconds per figure.
-        fig.subplots_adjust(left=0.08, right=0.98, top=1 - 0.35 / (1.15 * n_rows + 0.5),
-                            bottom=0.45 / (1.15 * n_rows + 0.5), hspace=0.45, wspace=0.22)
-        for ax, (computer, channel) in zip(axes.ravel(), keys):
-            part = trial[(trial["computer"] == computer) & (trial["channel"] == channel)]
-            ax.plot(part["time_s"].to_numpy(), part["value"].to_numpy(), lw=0.6,
-                    color="#1f4e79")
-            label = channel if computer == "main" else f"C1 {channel}"
-            ax.set_ylabel(f"{label} [{part['unit'].iloc[0]}]", fontsize=7)
-            ax.tick_params(labelsize=6)
-            ax.locator_params(axis="y", nbins=3)
-        for ax in axes.ravel()[len(keys):]:
-            ax.set_visible(False)
-        for ax in axes.ravel()[len(keys) - 2:len(keys)]:    # the lowest drawn axes of each column
-            ax.set_xlabel("time from first sample [s]", fontsize=7)
-            ax.xaxis.set_tick_params(labelbottom=True)
-        fig.suptitle(trial_id, fontsize=9)
-        parts.append(f"<h3>{html.escape(trial_id)}</h3>" + figure_html(fig, trial_id))
+    parts = ["<h2>Raw signals</h2><p>For each session, the first readable trial of each subject "
+             "(table <code>signal_previews</code>): every calibrated channel, one colour per "
+             "subject, reduced for display to each interval's minimum and maximum.</p>"]
+    for session, frame in previews.groupby("session", sort=False):
+        trials = list(frame["trial_id"].unique())
+        fig, flat = _session_figure(report, session, frame)
+        parts.append(f"<h3>Raw signals: {html.escape(session)}</h3>")
+        if flat:
+            names = ", ".join(_channel_label(c, ch) for c, ch in flat)
+            values = frame[pd.MultiIndex.from_frame(frame[["computer", "channel"]]).isin(flat)]
+            constant = sorted(set(np.round(values["value"].dropna(), 6)))
+            said = (f" (value {constant[0]:g})" if len(constant) == 1 else "")
+            parts.append(f"<p>Constant in every trial shown, not drawn: {html.escape(names)}"
+                         f"{said}.</p>")
+        if fig is not None:
+            caption = (f"Session {session}: calibrated channels of {len(trials)} trials "
+                       f"({', '.join(trials)}), one per subject (n = "
+                       f"{frame['subject'].nunique()} subjects), against time from each trial's "
+                       "first sample [s]; units on each axis.")
+            parts.append(report.figure(fig, f"raw-{session}", caption))
     return "".join(parts)
 
 
-def inventory_section(tables: Tables) -> str | None:
-    inventory = tables.get("inventory")
+def inventory_section(report: Report) -> str | None:
+    """Every trial: files read, rates, durations, Computer 1 packets, the lowest calibration R²
+    and errors (the full table, with R² per channel, is ``inventory.csv``)."""
+    inventory = report.get("inventory")
     if inventory is None:
         return None
-    columns = [c for c in ("trial_id", "file", "read_status", "rate_hz", "n_samples",
-                           "duration_s", "channels", "c1_packets", "c1_mean_interval_ms",
-                           "c1_max_interval_ms", "saturated_samples", "error")
+    columns = [c for c in ("trial_id", "read_status", "rate_hz", "n_samples", "duration_s",
+                           "c1_packets", "c1_max_interval_ms", "saturated_samples")
                if c in inventory.columns]
-    columns += [c for c in inventory.columns if c.startswith("r2_")]
-    return "<h2>Inventory</h2>" + table_html(inventory[columns])
+    shown = inventory[columns].copy()
+    r2 = inventory[[c for c in inventory.columns if c.startswith("r2_")]]
+    if r2.shape[1]:
+        values = r2.to_numpy(dtype=float, na_value=np.nan)
+        has = np.isfinite(values).any(axis=1)
+        lowest = np.where(has, np.nanmin(np.where(np.isfinite(values), values, np.inf), axis=1),
+                          np.nan)
+        shown["calibration_r2_min"] = lowest
+        shown["calibration_r2_min_channel"] = [
+            r2.columns[int(np.nanargmin(np.where(np.isfinite(v), v, np.inf)))][3:] if h else ""
+            for v, h in zip(values, has)]
+    if "error" in inventory.columns:
+        shown["error"] = inventory["error"]
+    return ("<h2>Inventory</h2><p>One row per trial of trials.csv, summarised: the lowest "
+            "calibration R² of the trial's channels stands for the per-channel columns, which "
+            "are in the CSV with the files, channels and units.</p>"
+            + report.table(shown, name="inventory", labels={
+                "calibration_r2_min": "lowest calibration R²",
+                "calibration_r2_min_channel": "channel"}))

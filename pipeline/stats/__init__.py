@@ -13,5 +13,6 @@ __all__ = ["STAGE"]
 STAGE = register(Stage(
     name="stats", run=stage.run, optional=stage.INPUTS, provides=stage.TABLES,
     settings=("stats",), finish=stage.write_stats_json, report=(report.stats_section,),
+    key_results=(report.key_results,),
     commands=(commands.stats,),
     summary="repeated-measures ANOVAs, regressions, peak firing angles, model agreement"))
