@@ -21,6 +21,7 @@ import json
 import math
 import os
 import re
+import unicodedata
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -32,25 +33,31 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+from matplotlib.ticker import (AutoLocator, FixedFormatter, FixedLocator, MaxNLocator,  # noqa: E402
+                               NullLocator)
 from PIL import Image  # noqa: E402  (matplotlib's own dependency)
 
 from .tables import read_table  # noqa: E402
 
-__all__ = ["FigureFile", "Report", "Tables", "column_label", "display_points", "format_p",
-           "format_values", "number_figures", "slug", "source_date"]
+__all__ = ["UNITS", "FigureFile", "Report", "Tables", "column_label", "display_points", "format_p",
+           "format_values", "number_figures", "slug", "source_date", "split_unit"]
 
-# The same SVG ids and no dates inside the vector files: same tables, same bytes.
+# The same SVG ids and no dates inside the vector files: same tables, same bytes. SVG text stays
+# text (editable in a manuscript, and a third less time than glyph paths).
 matplotlib.rcParams["svg.hashsalt"] = "nmes"
+matplotlib.rcParams["svg.fonttype"] = "none"
 matplotlib.rcParams["savefig.dpi"] = 100
 
 #: Unit suffixes of nmes's column names (docs/output-layout.md) and how a header shows them;
 #: the longest suffix that matches wins.
 UNITS = {
-    "nm_per_s": "N·m/s", "per_s": "1/s", "nm": "N·m", "ms": "ms", "s": "s", "min": "min",
+    "nm_per_s": "N·m/s", "per_s": "1/s", "nm": "N·m", "ms": "ms", "s": "s",
     "deg": "°", "dps": "°/s", "w": "W", "n": "N", "hz": "Hz", "pct": "%", "percent": "%",
     "m": "m", "mm": "mm", "ma": "mA", "v": "V", "kg": "kg", "rpm": "rpm", "ppm": "ppm",
 }
 _SUFFIXES = sorted(UNITS, key=len, reverse=True)
+#: Names whose suffix is ambiguous ("_min" is minutes here, a minimum in ``pearson_r_min``).
+LABELS = {"time_min": "time [min]", "time_from_first_min": "time from first [min]"}
 
 #: Subject colours: one per subject, in the study's subject order, throughout the report.
 SUBJECT_PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
@@ -67,18 +74,26 @@ def source_date() -> datetime | None:
 
 def slug(text: str) -> str:
     """An HTML id from a heading's text: lower case, ASCII letters and digits joined by '-'."""
-    plain = re.sub(r"<[^>]+>", "", text)
-    ascii_ = html.unescape(plain).encode("ascii", "ignore").decode().lower()
-    return re.sub(r"[^a-z0-9]+", "-", ascii_).strip("-") or "section"
+    plain = unicodedata.normalize("NFKD", html.unescape(re.sub(r"<[^>]+>", "", text)))
+    letters = "".join(c for c in plain if not unicodedata.combining(c)).lower()
+    return re.sub(r"[^a-z0-9]+", "-", letters).strip("-") or "section"
+
+
+def split_unit(name: str) -> tuple[str, str]:
+    """A column name's stem and unit suffix: ``rise_delay_ms`` → ("rise_delay", "ms"); the
+    longest suffix of :data:`UNITS` wins; ("name", "") without one."""
+    for suffix in _SUFFIXES:
+        if name.endswith("_" + suffix) and len(name) > len(suffix) + 1:
+            return name[:-len(suffix) - 1], suffix
+    return name, ""
 
 
 def column_label(name: str) -> str:
     """A readable header from a column name: ``net_torque_nm`` → "net torque [N·m]"."""
-    for suffix in _SUFFIXES:
-        if name.endswith("_" + suffix) and len(name) > len(suffix) + 1:
-            stem = name[:-len(suffix) - 1]
-            return f"{stem.replace('_', ' ')} [{UNITS[suffix]}]"
-    return name.replace("_", " ")
+    if name in LABELS:
+        return LABELS[name]
+    stem, suffix = split_unit(name)
+    return f"{stem.replace('_', ' ')} [{UNITS[suffix]}]" if suffix else name.replace("_", " ")
 
 
 def format_p(p: float) -> str:
@@ -105,7 +120,7 @@ def _decimals(name: str) -> int | None:
         return 2
     if name.startswith(("sync_", "c1_")) and name.endswith("_ms"):
         return 2                                    # sub-sample: interpolated crossings
-    for suffix, places in (("_ms", 0), ("_deg", 1), ("_dps", 1), ("_pct", 1), ("_percent", 1),
+    for suffix, places in (("_nm_per_s", 1), ("_per_s", 3), ("_ms", 0), ("_deg", 1), ("_dps", 1), ("_pct", 1), ("_percent", 1),
                            ("_s", 3), ("_hz", 1), ("_mm", 1), ("_m", 4), ("_ma", 1),
                            ("_nm", 2), ("_w", 1), ("_n", 1), ("_v", 3)):
         if name.endswith(suffix):
@@ -117,6 +132,8 @@ def _significant(v: float, digits: int = 3) -> str:
     if v == 0:
         return "0"
     magnitude = math.floor(math.log10(abs(v)))
+    if magnitude < -5:                              # rounding noise, not a readable decimal
+        return f"{v:.{digits - 1}e}"
     if magnitude >= digits - 1:
         return f"{v:.0f}"
     return f"{v:.{digits - 1 - magnitude}f}"
@@ -236,11 +253,39 @@ def _pdf_bytes(fig) -> bytes:
     return buffer.getvalue()
 
 
+def _fewer_ticks(fig) -> None:
+    """At most about five labelled ticks on an axis that matplotlib places by itself (its
+    AutoLocator picks up to ten on a long axis): legible at the displayed size, and tick text
+    is most of a figure's drawing time."""
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            if type(axis.get_major_locator()) is AutoLocator:
+                axis.set_major_locator(MaxNLocator(nbins=5, steps=[1, 2, 2.5, 5, 10]))
+
+
+def _freeze_ticks(fig) -> None:
+    """Fix every axis's ticks and tick labels at what the last draw computed, so that the next
+    files are drawn the same without locating and formatting again (half their time)."""
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            for which in ("major", "minor"):
+                locator = getattr(axis, f"get_{which}_locator")()
+                formatter = getattr(axis, f"get_{which}_formatter")()
+                if isinstance(locator, NullLocator):
+                    continue
+                locs = [float(v) for v in locator()]
+                labels = formatter.format_ticks(locs)
+                fixed = FixedFormatter(labels)
+                fixed.set_offset_string(formatter.get_offset())
+                getattr(axis, f"set_{which}_locator")(FixedLocator(locs))
+                getattr(axis, f"set_{which}_formatter")(fixed)
+
+
 def _png_data(fig, dpi: int) -> tuple[str, int, int]:
     """The figure as a palette PNG (base64), its width and height in pixels."""
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=dpi, metadata={"Software": None})
-    image = Image.open(io.BytesIO(buffer.getvalue())).convert("RGB")
+    fig.set_dpi(dpi)
+    fig.canvas.draw()               # the pixels themselves: no PNG encoded only to be decoded
+    image = Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3])
     # 64 colours without dithering: line art loses nothing visible and three quarters of its
     # bytes (octree: a tenth of median cut's time)
     small = image.quantize(colors=64, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
@@ -294,8 +339,9 @@ class Report:
     def subject_colour(self, subject: str) -> str:
         """The subject's colour, the same in every figure of the report."""
         subjects = self.subjects()
-        index = subjects.index(subject) if subject in subjects else len(subjects)
-        return SUBJECT_PALETTE[index % len(SUBJECT_PALETTE)]
+        if subject not in subjects:     # not in the inventory: the next colour, kept
+            subjects.append(subject)
+        return SUBJECT_PALETTE[subjects.index(subject) % len(SUBJECT_PALETTE)]
 
     # --- builders -----------------------------------------------------------------------------
     def figure(self, fig, name: str, caption: str, dpi: int = 90) -> str:
@@ -308,7 +354,9 @@ class Report:
         if engine is not None:      # lay out once, not once per file: a third of the time
             engine.execute(fig)
             fig.set_layout_engine("none")
+        _fewer_ticks(fig)
         png, width, height = _png_data(fig, dpi)
+        _freeze_ticks(fig)
         record = FigureFile(local, slug(name), caption, _svg_bytes(fig), _pdf_bytes(fig))
         plt.close(fig)
         self.figures.append(record)

@@ -10,10 +10,12 @@ import pytest
 
 from pipeline import read
 from pipeline import cycling
-from pipeline.cycling.report import cycling_section
+import re
+
+from pipeline.cycling.report import cycling_section, key_results, trace_figure
 from pipeline.validation.cycling import validate_cycling
 from pipeline.io import read_ads, write_ads
-from pipeline.report import Tables
+from pipeline.render import Report, Tables, slug
 from pipeline.runner import run_stages
 from pipeline.study import require_study
 
@@ -119,8 +121,40 @@ def test_profiles_fatigue_and_report(cyc_study, cyc_processed):
     assert len(fat) == 12
     assert np.allclose(fat.groupby("subject")["power_pct_first"].first(), 100.0)
     assert (fat.groupby("subject")["decline_pct"].first() > 10).all()     # f∞ 0.45–0.65
-    html = cycling_section(Tables(processed))
-    assert "<h2>FES cycling</h2>" in html and html.count("data:image/png") >= 4
+    report = Report(Tables(processed))
+    html = cycling_section(report)
+    assert html.startswith("<h2>FES cycling</h2>")
+    # issue 12: a fixed set of figures (none per trial), each the only one under its own <h3>
+    assert 4 <= html.count("<figure") == len(report.figures) <= 6
+    for chunk in html.split("<figure")[1:-1]:
+        assert "<h3>" in chunk.split("</figure>", 1)[1]
+    assert "<h3>" in html.split("<figure")[0].rsplit("</figure>", 1)[-1]
+    assert "NaN" not in html and "&lt;NA&gt;" not in html
+    headings = set(re.findall(r"<h[23]>([^<]+)</h[23]>", html))
+    found = key_results(report)
+    assert found and all(k.heading in headings and slug(k.heading) for k in found)
+    text = {k.analysis: k.finding for k in found}
+    trials = pd.read_parquet(processed / "cycling_trials.parquet")
+    assert text["FES cycling trials"].startswith(f"{len(trials)} trials of 2 subjects")
+    sweeps = trials[trials["included"] & (trials["sweep"] != "") & (trials["active"] == 1)]
+    for muscle, g in sweeps.groupby("muscle"):      # mean ± SD over subjects' own means
+        means = g.groupby("subject")["mean_power_w"].mean().to_numpy()
+        sd = np.sqrt(((means - means.mean()) ** 2).sum() / (len(means) - 1))
+        assert f"{muscle} {means.mean():.2f} ± {sd:.2f} W (n = 2 subjects)" in \
+            text["Mean cycling power per muscle group"]
+
+
+def test_trace_figure_keeps_legends_off_the_data(cyc_processed):
+    """Every legend of the merged-signals figure (report and `nmes inspect`) lies right of
+    the axes it describes."""
+    _, processed = cyc_processed
+    trace = pd.read_parquet(processed / "cycling_trace.parquet")
+    fig = trace_figure(trace, "t")
+    fig.canvas.draw()
+    legends = [(ax, ax.get_legend()) for ax in fig.axes if ax.get_legend() is not None]
+    assert len(legends) >= 3
+    for ax, legend in legends:
+        assert legend.get_window_extent().x0 >= ax.get_window_extent().x1
 
 
 def test_trial_without_switch_edges_fails_alone(cyc_study, tmp_path):

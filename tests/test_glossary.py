@@ -62,6 +62,15 @@ def test_column_list_groups_and_names_without_definition():
                  "time_s": "from the first sample", "p": "the one used"}
 
 
+def test_a_list_goes_on_over_lines_that_start_with_a_name():
+    md = ("`stats_peak_angles` columns: `form` (the fatigue term,\n"
+          "`fatigue_form`: `multiplicative` or `additive`), `b` (W/deg²).\n"
+          "`stats_peak_terms` (pooled fits): `c_w` (c_i, W).\n")
+    d = column_definitions(md)
+    assert d == {"form": "the fatigue term, fatigue_form: multiplicative or additive",
+                 "b": "W/deg²", "c_w": "c_i, W"}
+
+
 def test_list_after_columns_of_and_after_columns_colon():
     md = ("### 7.4 Peaks (`stats_peak_angles`, `stats_peak_terms`)\n\n"
           "Columns of `stats_peak_terms`: `c_w` (c_i, W).\n\n"

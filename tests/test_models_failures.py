@@ -6,6 +6,7 @@ which no decreasing curve fits to within the RMS limit: the isotonic lower bound
 it), beside ``S02`` and ``S03`` whose curves come from the model itself with known constants.
 """
 
+import re
 import types
 from dataclasses import replace
 
@@ -16,7 +17,7 @@ import pytest
 from pipeline.muscle import cycling as C, fitting as F, params as P, quadriceps as Q
 from pipeline.models import stage as S
 from pipeline.models.compare import CYCLING_REVOLUTIONS, compare_all
-from pipeline.report import Tables
+from pipeline.render import Report, Tables
 from pipeline.tables import write_table
 
 ANGLES = np.array([15, 30, 45, 60, 75, 90.0])
@@ -170,15 +171,43 @@ def test_failed_fits_are_named_in_the_report_section(staged, tmp_path):
     for name, frame in staged.items():
         if name != "qa":
             write_table(tmp_path, name, frame)
-    html = model_section(Tables(tmp_path))
-    assert "<h3>Failed fits</h3>" in html
-    failed = html[html.index("<h3>Failed fits</h3>"):html.index("<h3>Fit errors</h3>")]
+    html = model_section(Report(Tables(tmp_path)))
+    assert "<h3>Failed model fits</h3>" in html
+    failed = html[html.index("<h3>Failed model fits</h3>"):html.index("<h3>Model fit errors</h3>")]
     assert "<b>FLAT</b>" in failed and "b_rel_per_s at its upper bound 8" in failed
     assert "<b>RANDOM</b>" in failed and "above the limit 15 %" in failed
     assert "S02" not in failed and "S03" not in failed
-    constants = html[html.index("<h3>Fitted constants</h3>"):]
+    constants = html[html.index("<h3>Fitted model constants</h3>"):]
+    constants = constants[:constants.index("<h3>", 1)]
     assert "<td>failed</td>" in constants and "FLAT hill fit failed" in constants
+    # the torque–angle fits passed for every subject: those columns stay numeric
+    strength = re.search(r"<tr><td>S02</td><td class='num'>([0-9.]+)</td>", constants)
+    assert strength and float(strength.group(1)) == pytest.approx(TRUTH["S02"].strength_n, rel=5e-3)
     assert "No fitted variant for FLAT" in html
+    # figures without a fitted line name the subjects whose fit failed
+    assert "No fitted line for FLAT and RANDOM: the fit failed" in html
+
+
+def test_key_results_say_which_fits_failed(staged, tmp_path):
+    from pipeline.models.report import H_AGREEMENT, H_ERRORS, key_results
+
+    for name, frame in staged.items():
+        if name != "qa":
+            write_table(tmp_path, name, frame)
+    found = {k.analysis: k for k in key_results(Report(Tables(tmp_path)))}
+    tv = found["Muscle-model torque–velocity fit"]
+    assert tv.heading == H_ERRORS
+    # 4 subjects have a literature error, FLAT's and RANDOM's Hill fits failed: 2 fitted
+    assert "(n = 4 subjects)" in tv.finding and "fitted" in tv.finding
+    assert "fitted " in tv.finding and "(n = 2 subjects)" in tv.finding
+    assert "fit failed for FLAT" in tv.finding and "RANDOM" in tv.finding
+    crank = found["Muscle model vs crank torque"]
+    assert crank.heading == H_AGREEMENT
+    # FLAT and S02: one quadriceps trial each; only S02 has a fitted variant, simulated with
+    # S02's own constants, so its r is 1.00 to two decimals
+    assert "quadriceps, literature constants" in crank.finding and "2 trials, 2 subjects" in crank.finding
+    assert "quadriceps, fitted constants: r = 1.00" in crank.finding and "1 trial, 1 subject" in crank.finding
+    assert "no fitted variant for FLAT" in crank.finding
 
 
 def test_well_behaved_subjects_still_recover_their_constants(staged):

@@ -1,6 +1,7 @@
 """The model stage, its CLI and report section on hand-made tables generated from known constants."""
 
 import json
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -12,7 +13,7 @@ from pipeline.muscle import cycling as C, params as P, quadriceps as Q
 from pipeline.models import stage as S
 from pipeline.models.commands import model
 from pipeline.models.compare import CYCLING_REVOLUTIONS
-from pipeline.report import Tables
+from pipeline.render import Report, Tables
 from pipeline.runner import Context
 from pipeline.study import require_study
 from pipeline.tables import write_table
@@ -124,12 +125,44 @@ def test_report_section_reads_only_the_written_tables(staged, tmp_path):
     from pipeline.models.report import model_section
 
     _, _, out = staged
-    assert model_section(Tables(tmp_path)) is None
+    assert model_section(Report(Tables(tmp_path))) is None
     for name, frame in out.items():
         if name != "qa":
             write_table(tmp_path, name, frame)
-    html = model_section(Tables(tmp_path))
+    report = Report(Tables(tmp_path))
+    html = model_section(report)
     assert html.startswith("<h2>Muscle model</h2>") and html.count("<img") == 5   # Figs. 3, 5, 4+6, 7+8, crank torque
+    assert [f.name for f in report.figures] == ["model-torque-angle", "model-torque-velocity",
+                                                "moment-arm-force-length",
+                                                "parameter-interaction", "crank-torque"]
+    # each figure under its own heading: between two figures there is an <h3>
+    pieces = html.split("<figure")
+    assert all("<h3>" in piece for piece in pieces[:-1])
+    # one subject (S01), one fitted variant: every caption gives n
+    assert "n = 1 subject, 6 angles" in report.figures[0].caption
+    assert "n = 1 subject, 4 velocities" in report.figures[1].caption
+
+
+def test_key_results_link_to_headings_of_the_section(staged, tmp_path):
+    from pipeline.models.report import key_results, model_section
+    from pipeline.render import slug
+
+    _, _, out = staged
+    for name, frame in out.items():
+        if name != "qa":
+            write_table(tmp_path, name, frame)
+    report = Report(Tables(tmp_path))
+    html = model_section(report)
+    results = key_results(report)
+    assert {k.heading for k in results} <= {h for h in re.findall(r"<h3>([^<]+)</h3>", html)}
+    assert all(slug(k.heading) for k in results)
+    crank = next(k for k in results if k.analysis == "Muscle model vs crank torque")
+    # one quadriceps trial simulated with the fitted (= simulating) constants: r = 1.00
+    assert "quadriceps, fitted constants: r = 1.00" in crank.finding
+    assert "1 trial, 1 subject" in crank.finding
+    ta = next(k for k in results if k.analysis == "Muscle-model torque–angle fit")
+    # the fitted curve is the simulating one: RMS error 0.0 % to one decimal
+    assert "fitted 0.0 % (n = 1 subject)" in ta.finding
 
 
 # --------------------------------------------------------------------------------- CLI

@@ -15,11 +15,18 @@ import pandas as pd
 import pytest
 
 from pipeline.render import (Report, Tables, column_label, display_points, format_p,
-                             format_values, number_figures)
+                             format_values, number_figures, slug)
 from pipeline.report import _prose, _structure, build_report
 from pipeline.tables import UserError
 
 from .conftest import run_cli
+
+
+def test_heading_ids_treat_dashes_and_accents_as_text():
+    assert slug("Peak firing angles (Eq. 4.4.4.3–4.4.4.6)") == \
+        "peak-firing-angles-eq-4-4-4-3-4-4-4-6"
+    assert slug("Torque–angle: <em>measured</em>") == "torque-angle-measured"
+    assert slug("Généralisé") == "generalise" and slug("—") == "section"
 
 
 def test_headers_carry_units_from_the_column_names():
@@ -29,6 +36,8 @@ def test_headers_carry_units_from_the_column_names():
     assert column_label("velocity_dps") == "velocity [°/s]"
     assert column_label("subject") == "subject"
     assert column_label("n") == "n"                                 # a bare unit is no suffix
+    assert column_label("time_min") == "time [min]"                 # minutes here …
+    assert column_label("pearson_r_min") == "pearson r min"         # … a minimum there
 
 
 @pytest.mark.parametrize("p, text", [(0.0362, ".036"), (0.0004, "< .001"), (0.001, ".001"),
@@ -45,6 +54,7 @@ def test_numbers_are_rounded_to_their_precision_and_missing_is_blank():
     assert format_values(pd.Series([0.9123]), "pearson_r") == ["0.91"]
     assert format_values(pd.Series([-2.5]), "net_torque_nm") == ["−2.50"]
     assert format_values(pd.Series([8.724e-05]), "ratio") == ["0.0000872"]   # no e-notation
+    assert format_values(pd.Series([1.37e-31]), "ratio") == ["1.37e-31"]     # … but for noise
     assert format_values(pd.Series([1, None], dtype="Int64"), "n_units") == ["1", ""]
     assert format_values(pd.Series(["a", None, pd.NA], dtype=object), "x") == ["a", "", ""]
 

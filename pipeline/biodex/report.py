@@ -15,7 +15,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from ..registry import KeyResult
-from ..render import UNITS, Report, display_points
+from ..render import Report, display_points, split_unit
 
 __all__ = ["EVENT_STYLE", "TIMING_SUMMARY", "biodex_section", "flat_channels", "key_results",
            "plot_trace", "timing_summary", "zoomed_contraction"]
@@ -42,7 +42,6 @@ TIMING_SUMMARY = ["rise_delay_ms", "rt50_ms", "rt95_ms", "rr50_nm_per_s", "rr95_
 
 #: A channel whose range over the trial is below this is named in a sentence, not drawn.
 FLAT_RANGE = {"knee_deg": 1.0, "current_ma": 1.0}
-_UNIT_SUFFIXES = sorted(UNITS, key=len, reverse=True)
 
 # --- the annotated trial figure -----------------------------------------------------------------
 
@@ -58,10 +57,10 @@ def flat_channels(trace: pd.DataFrame) -> dict[str, str]:
         values = trace[column].to_numpy(dtype=float) if column in trace else np.array([])
         values = values[np.isfinite(values)]
         if not len(values):
-            notes[column] = f"no {what} samples"
+            notes[column] = f"no {what} samples, not drawn"
         elif np.ptp(values) < FLAT_RANGE[column]:
             notes[column] = (f"{what} constant at {values.mean():.1f}{unit} "
-                             f"(range {np.ptp(values):.2f}{unit})")
+                             f"(range {np.ptp(values):.2f}{unit}), not drawn")
     return notes
 
 
@@ -154,7 +153,8 @@ def plot_trace(trace: pd.DataFrame, contractions: pd.DataFrame, title: str):
     zoomed = zoomed_contraction(contractions)
     channels = [c for c in ("current_ma", "knee_deg") if c not in flat]
     # fixed layout in inches (top to bottom): faster than a layout engine on every save
-    width, left, right, top = 10.0, 0.8, 0.25, 0.6
+    notes = [*flat.values()] + ([] if len(contractions) else ["no contractions"])
+    width, left, right, top = 10.0, 0.8, 0.25, 0.45 + 0.16 * len(notes)
     rows = [("torque", 2.0, 0.1)] + [(c, 0.85, 0.1) for c in channels]
     rows[-1] = (rows[-1][0], rows[-1][1], 0.9 if zoomed is not None else 0.55)
     if zoomed is not None:
@@ -183,15 +183,17 @@ def plot_trace(trace: pd.DataFrame, contractions: pd.DataFrame, title: str):
                         va="top", ha="right", fontsize=7, color="#a40000", rotation=90,
                         annotation_clip=True, bbox={"fc": "white", "ec": "none", "pad": 0.5})
     handles = [Line2D([], [], color=colour, ls=style, lw=0.9, label=label)
-               for _c, label, colour, style in stim]
+               for column, label, colour, style in stim
+               if len(contractions) and np.isfinite(contractions[column]).any()]
     handles.append(Line2D([], [], color=WINDOW_COLOUR, lw=2.5,
                           label="averaging window at its level"))
     if reference:
         handles.append(Patch(color=WINDOW_COLOUR, alpha=0.2, label="reference-angle window"))
-    ax.legend(handles=handles, loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=len(handles),
-              fontsize=7.5, frameon=False, borderaxespad=0.2)
-    notes = "; ".join(flat.values())
-    ax.set_title(title + (f"\n{notes}: not drawn" if notes else ""), fontsize=9, loc="left")
+    if len(contractions):  # on the title's first line, right; the notes below the title
+        fig.legend(handles=handles, loc="upper right", ncol=len(handles), fontsize=7.5,
+                   frameon=False, borderaxespad=0.0,
+                   bbox_to_anchor=(1 - right / width, 1 - 0.08 / height))
+    ax.set_title("\n".join([title, *notes]), fontsize=9, loc="left")
     ax.set_ylabel("torque [N·m]")
     last = ax
     for column in channels:
@@ -322,7 +324,7 @@ def _torque_angle(report: Report, angle: pd.DataFrame) -> str:
                f"largest included contraction (right) by knee angle (degrees of flexion): each "
                f"subject's mean of its included contractions in its colour, and the mean ± SD "
                f"across subjects in black (n = {n} subjects{gaps}; cf. seed 000 Fig. 3).")
-    return report.figure(fig, "torque-angle", caption)
+    return report.figure(fig, "biodex-torque-angle", caption)
 
 
 def _torque_velocity(report: Report, velocity: pd.DataFrame) -> str:
@@ -351,14 +353,7 @@ def _torque_velocity(report: Report, velocity: pd.DataFrame) -> str:
                f"colour, mean ± SD across subjects in black (n = {n} subjects{gaps}).")
     if not has_passive:
         caption += " No passive torque at the reference angle was measured."
-    return report.figure(fig, "torque-velocity", caption)
-
-
-def _split_unit(name: str) -> tuple[str, str]:
-    for suffix in _UNIT_SUFFIXES:
-        if name.endswith("_" + suffix):
-            return name[:-len(suffix) - 1], "_" + suffix
-    return name, ""
+    return report.figure(fig, "biodex-torque-velocity", caption)
 
 
 def timing_summary(contractions: pd.DataFrame) -> pd.DataFrame:
@@ -378,9 +373,9 @@ def timing_summary(contractions: pd.DataFrame) -> pd.DataFrame:
     summary = per_subject.groupby("angle_deg").agg(["mean", "std"])
     names = {}
     for column in columns:
-        stem, unit = _split_unit(column)
-        names[(column, "mean")] = f"{stem}_mean{unit}"
-        names[(column, "std")] = f"{stem}_sd{unit}"
+        stem, unit = split_unit(column)
+        names[(column, "mean")] = f"{stem}_mean_{unit}"
+        names[(column, "std")] = f"{stem}_sd_{unit}"
     summary.columns = [names[c] for c in summary.columns]
     counts = per_subject.reset_index().groupby("angle_deg")["subject"].nunique()
     summary.insert(0, "n_subjects", counts.reindex(summary.index).astype(int))
@@ -433,11 +428,14 @@ def biodex_section(report: Report) -> str | None:
              f"<p>{len(contractions)} stimulated contractions from {n_subjects} subjects, "
              f"{int(included.sum())} included in the results (seed 003 §4.3.6–4.3.7, "
              "docs/methods.md §5).</p>"]
-    if len(angle):
-        parts.append(f"<h3>{TORQUE_ANGLE_HEADING}</h3>" + _torque_angle(report, angle)
-                     + "<p class='table-source'>table <a href='"
+    parts.append(f"<h3>{TORQUE_ANGLE_HEADING}</h3>")  # always: the key result links here
+    if _peak_torque(angle) is not None:
+        parts.append(_torque_angle(report, angle) + "<p class='table-source'>table <a href='"
                      f"{report.csv_href}/biodex_torque_angle.csv'>biodex_torque_angle.csv</a>"
                      "</p>")
+    else:
+        parts.append("<p>Not estimable: no included isometric contraction, so no net torque "
+                     "by knee angle.</p>")
     velocity = report.get("biodex_isokinetic")
     if velocity is not None and len(velocity):
         shown = [c for c in ("subject", "velocity_dps", "n_contractions", "n_excluded",
@@ -449,13 +447,16 @@ def biodex_section(report: Report) -> str | None:
                          "contractions at the reference angle, and the passive trial's weight "
                          "and passive torque there (velocity 0: the isokinetic session's "
                          "isometric trials).")))
-    if len(contractions[(contractions["session"] == "isometric") & included]):
+    parts.append(f"<h3>{TIMING_HEADING}</h3>")  # always: the key result links here
+    if not len(contractions[(contractions["session"] == "isometric") & included]):
+        parts.append("<p>Not estimable: no included isometric contraction.</p>")
+    else:
         summary = timing_summary(contractions)
         parts.append(
-            f"<h3>{TIMING_HEADING}</h3><p>Seed 003 Table 4.3.6.2 by knee angle: for each "
+            "<p>Seed 003 Table 4.3.6.2 by knee angle: for each "
             "parameter the mean and SD across subjects of each subject's mean over its included "
-            "isometric contractions (n subjects per angle). Delays are sample counts at "
-            "1 kHz, so whole milliseconds.</p>"
+            "isometric contractions (n subjects per angle). Each contraction's delays are whole "
+            "sampling intervals (1 ms at 1 kHz).</p>"
             + report.table(_pick(summary, ["rise_delay", "rt50", "rt95", "rr50", "rr95",
                                            "net_torque"]), name="biodex_contractions",
                            caption="Onset: rise delay, rise times and rates, and net torque.")
@@ -486,7 +487,7 @@ def _trace_part(report: Report, trace: pd.DataFrame, contractions: pd.DataFrame)
     drawn = [("torque", "N·m")] + [(what, unit) for c, what, unit in (
         ("current_ma", "stimulation current", "mA"), ("knee_deg", "knee angle", "°"))
         if c not in flat]
-    unstated = (" " + "; ".join(s[0].upper() + s[1:] for s in flat.values()) + ": not drawn."
+    unstated = (" " + "; ".join(s[0].upper() + s[1:] for s in flat.values()) + "."
                 if flat else "")
     zoomed = zoomed_contraction(own)
     number = int(zoomed["contraction"]) if zoomed is not None else None
@@ -507,34 +508,34 @@ def _trace_part(report: Report, trace: pd.DataFrame, contractions: pd.DataFrame)
 
 def key_results(report: Report) -> list[KeyResult]:
     """The peak isometric net torque and the mean rise delay."""
-    out = []
     angle = report.get("biodex_torque_angle")
-    if angle is not None:
-        peak = _peak_torque(angle)
-        if peak is None:
-            finding = "not estimable: no included isometric contraction"
-        else:
-            sd = (f" ± {peak['sd']:.1f}" if np.isfinite(peak["sd"]) else
-                  " (SD not estimable: one subject)")
-            finding = (f"{peak['mean']:.1f}{sd} N·m (mean ± SD over subjects of each subject's "
-                       f"largest angle-mean net torque, n = {peak['n']} subjects); the "
-                       f"across-subject mean peaks at {peak['angle']:g}° flexion "
-                       f"({peak['at_angle']:.1f} N·m, n = {peak['n_at_angle']} subjects)")
-        out.append(KeyResult("Peak isometric net torque", html.escape(finding),
-                             TORQUE_ANGLE_HEADING))
     contractions = report.get("biodex_contractions")
-    if contractions is not None and len(contractions) and "rise_delay_ms" in contractions:
+    if angle is None or contractions is None or contractions.empty:
+        return []                                   # no section to link to
+    out = []
+    peak = _peak_torque(angle)
+    if peak is None:
+        finding = "not estimable: no included isometric contraction"
+    else:
+        spread = (f" ± {peak['sd']:.1f} N·m (mean ± SD over subjects" if np.isfinite(peak["sd"])
+                  else " N·m (one subject, SD not estimable; the value")
+        finding = (f"{peak['mean']:.1f}{spread} of each subject's largest angle-mean net "
+                   f"torque, n = {peak['n']} subjects); the across-subject mean peaks at "
+                   f"{peak['angle']:g}° flexion ({peak['at_angle']:.1f} N·m, "
+                   f"n = {peak['n_at_angle']} subjects)")
+    out.append(KeyResult("Peak isometric net torque", html.escape(finding), TORQUE_ANGLE_HEADING))
+    if "rise_delay_ms" in contractions:
         iso = contractions[(contractions["session"] == "isometric")
                            & contractions["included"].astype(bool)]
         per_subject = iso.groupby("subject")["rise_delay_ms"].mean().dropna()
         if not len(per_subject):
             finding = "not estimable: no included isometric contraction with a rise delay"
         else:
-            sd = (f" ± {per_subject.std():.1f}" if len(per_subject) > 1 else
-                  " (SD not estimable: one subject)")
-            finding = (f"{per_subject.mean():.1f}{sd} ms from stim on to torque on (mean ± SD "
-                       f"over subjects of each subject's mean over its included isometric "
-                       f"contractions at all angles, n = {len(per_subject)} subjects, "
+            spread = (f" ± {per_subject.std():.1f} ms (mean ± SD over subjects" if
+                      len(per_subject) > 1 else " ms (one subject, SD not estimable; the value")
+            finding = (f"{per_subject.mean():.1f}{spread} of each subject's mean over its "
+                       "included isometric contractions at all angles, from stim on to torque "
+                       f"on, n = {len(per_subject)} subjects, "
                        f"{int(iso['rise_delay_ms'].notna().sum())} contractions)")
         out.append(KeyResult("Isometric rise delay", html.escape(finding), TIMING_HEADING))
     return out

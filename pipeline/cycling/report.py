@@ -8,6 +8,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 from matplotlib.cm import ScalarMappable
+from matplotlib.collections import LineCollection
 from matplotlib.colors import Normalize
 from matplotlib.lines import Line2D
 from matplotlib.ticker import MaxNLocator
@@ -33,9 +34,42 @@ SWEEPS = (("onset", "onset_set_deg", "stim_on_deg"), ("offset", "offset_set_deg"
 
 TICK_PT, LABEL_PT, LEGEND_PT = 8, 9, 8
 
+#: ``cycling_trials`` columns this section reads and their value when a study lacks them (no
+#: trial got as far as synchronisation or power).
+TRIAL_DEFAULTS = {"status": "ok", "error": "", "included": False, "sync_ok": False,
+                  "qa_flags": "", "active": 0, "muscle": "", "sweep": "", "sync_rms_ms": np.nan,
+                  "mean_power_w": np.nan, "onset_set_deg": np.nan, "offset_set_deg": np.nan,
+                  "stim_on_deg": np.nan, "stim_off_deg": np.nan}
+
 
 def _style(ax) -> None:
     ax.tick_params(labelsize=TICK_PT)
+
+
+def _title(ax, text: str) -> None:
+    """A panel title at a fixed height (automatic placement is a good part of a draw)."""
+    ax.set_title(text, fontsize=LABEL_PT, y=1.0, pad=4)
+
+
+def _same_limits(axes, x: bool = True, y: bool = True) -> None:
+    """One x and/or y range for all ``axes``, inner tick labels hidden; cheaper to draw than
+    shared axes."""
+    axes = np.asarray(axes)
+    flat = list(axes.ravel())
+    if y:
+        low = min(a.get_ylim()[0] for a in flat)
+        high = max(a.get_ylim()[1] for a in flat)
+        for a in flat:
+            a.set_ylim(low, high)
+        for a in axes[:, 1:].ravel():
+            a.tick_params(labelleft=False)
+    if x:
+        low = min(a.get_xlim()[0] for a in flat)
+        high = max(a.get_xlim()[1] for a in flat)
+        for a in flat:
+            a.set_xlim(low, high)
+        for a in axes[:-1, :].ravel():
+            a.tick_params(labelbottom=False)
 
 
 def _number(value: float, fmt: str = ".1f", unit: str = "") -> str:
@@ -97,7 +131,7 @@ def trace_figure(trace: pd.DataFrame, title: str):
              ("C1 stall", "in_stall", "#7030a0"))
     shown = [f for f in flags if f[1] in trace and trace[f[1]].astype(bool).any()]
     ax = axes[1]
-    for level, (label, col, colour) in enumerate(reversed(shown)):
+    for level, (_, col, colour) in enumerate(reversed(shown)):
         ax.fill_between(t, level - 0.35, level + 0.35, where=trace[col].astype(bool).to_numpy(),
                         step="post", color=colour, lw=0)
     ax.set_yticks(range(len(shown)), [f[0] for f in reversed(shown)])
@@ -141,15 +175,25 @@ def trace_figure(trace: pd.DataFrame, title: str):
     return fig
 
 
+def _cycling_trials(report: Report) -> pd.DataFrame | None:
+    """``cycling_trials`` with every column of :data:`TRIAL_DEFAULTS`, or None without trials."""
+    trials = report.get("cycling_trials")
+    if trials is None or trials.empty:
+        return None
+    missing = {c: v for c, v in TRIAL_DEFAULTS.items() if c not in trials.columns}
+    return trials.assign(**missing) if missing else trials
+
+
 def _trials_summary(report: Report, trials: pd.DataFrame) -> str:
     """Counts, then the trials that failed and those processed but not included."""
     ok = trials["status"] == "ok"
     included = trials["included"].fillna(False).astype(bool)
-    text = (f"<p>{len(trials)} cycling trials of {_plural(trials['subject'].nunique(), 'subject')}"
-            f" in {trials['session'].nunique()} sessions (seed 003 §4.4.4): {int(ok.sum())} "
+    text = (f"<p>{_plural(len(trials), 'cycling trial')} of "
+            f"{_plural(trials['subject'].nunique(), 'subject')} in "
+            f"{_plural(trials['session'].nunique(), 'session')} (seed 003 §4.4.4): {int(ok.sum())} "
             f"synchronised and processed, {int(included.sum())} included in the results "
             "(synchronisation passed and mean power computed). The two computers' clocks are "
-            f"aligned per trial and their drift fitted per session (“{CLOCKS}”).</p>")
+            "aligned per trial and their drift is fitted per session.</p>")
     failed = trials[~ok]
     if len(failed):
         text += (f"<h3>{FAILED}</h3>"
@@ -168,7 +212,7 @@ def _trials_summary(report: Report, trials: pd.DataFrame) -> str:
 
 def _session_clocks(report: Report, sessions: pd.DataFrame | None) -> str:
     """The ``cycling_sessions`` table (drift and offsets per session)."""
-    if sessions is None or not len(sessions):
+    if sessions is None or not len(sessions) or "drift_ppm" not in sessions:
         return ""
     columns = [c for c in ("subject", "session", "n_trials", "n_synchronised",
                            "n_resolved_stimulation", "n_resolved_session", "n_resolved_overlap",
@@ -187,14 +231,15 @@ def _session_clocks(report: Report, sessions: pd.DataFrame | None) -> str:
     drift = sessions["drift_ppm"].astype(float)
     finite = drift[np.isfinite(drift)]
     if len(finite):
-        text = (f"Computer 2's clock ran {_number(finite.min())} to {_number(finite.max())} ppm "
-                f"against Computer 1's over {_plural(len(finite), 'session')}")
+        text = (f"The clock drift (slope of the offset Computer 2 − Computer 1 against time) "
+                f"ranged from {_number(finite.min())} to {_number(finite.max())} ppm over "
+                f"{_plural(len(finite), 'session')}")
         missing = len(drift) - len(finite)
         text += f"; not estimable in {_plural(missing, 'session')}." if missing else "."
     else:
         text = "The clock drift was not estimable in any session."
-    return (f"<h3>{CLOCKS}</h3><p>{text} Each session's drift is the slope of its trials' "
-            "offsets against time; a trial whose whole-revolution alignment is ambiguous is "
+    return (f"<h3>{CLOCKS}</h3><p>{text} Each session's drift is fitted to its trials' "
+            "offsets; a trial whose whole-revolution alignment is ambiguous is "
             "resolved by the stimulation flag, by the session's clock or by the recordings' "
             "overlap.</p>" + report.table(shown, name="cycling_sessions", labels=labels))
 
@@ -235,24 +280,40 @@ def _subject_session_legend(report: Report, target, subjects, markers: dict[str,
 def _sync_residuals(report: Report, trials: pd.DataFrame) -> str:
     """The processed trials' pairing residuals (figure) and their synchronisation columns."""
     ok = trials[trials["status"] == "ok"]
-    if not len(ok):
+    if not np.isfinite(ok["sync_rms_ms"].to_numpy(float)).any():
         return ""
     markers = _session_markers(trials)
     subjects = _subjects(report, ok)
     fig, ax = plt.subplots(figsize=(8.8, 3.4))
     fig.subplots_adjust(left=0.08, right=0.82, bottom=0.14, top=0.96)
-    for (subject, session), g in ok.groupby(["subject", "session"], sort=False):
-        g = g.sort_values("trial")
-        ax.plot(g["trial"], g["sync_rms_ms"], marker=markers[session], ms=4, lw=0.6,
-                color=report.subject_colour(subject), mfc="none", mew=0.9)
-    ax.set_xlabel("trial in session", fontsize=LABEL_PT)
+    sessions = [s for s in markers if s in set(ok["session"])]
+    width = 0.8 / max(len(sessions), 1)
+    for i, subject in enumerate(subjects):
+        mine = ok[ok["subject"] == subject]
+        for j, session in enumerate(sessions):
+            g = mine[mine["session"] == session]
+            if not len(g):
+                continue
+            centre = i + (j - (len(sessions) - 1) / 2) * width
+            spread = (g["trial"].to_numpy() % 7 - 3) / 7 * width * 0.6   # fixed jitter
+            values = g["sync_rms_ms"].to_numpy(float)
+            ax.scatter(centre + spread, values, s=14, marker=markers[session],
+                       facecolors="none", edgecolors=report.subject_colour(subject),
+                       linewidths=0.8)
+            if np.isfinite(values).any():
+                ax.hlines(np.nanmedian(values), centre - width * 0.4, centre + width * 0.4,
+                          color="k", lw=1.2)
+    ax.set_xticks(range(len(subjects)), subjects)
+    ax.set_xlim(-0.6, len(subjects) - 0.4)
+    ax.set_xlabel("subject (sessions side by side; black: median)", fontsize=LABEL_PT)
     ax.set_ylabel("pairing RMS residual [ms]", fontsize=LABEL_PT)
     ax.set_ylim(bottom=0)
     _style(ax)
-    _subject_session_legend(report, ax, subjects, markers, 1.02)
+    _subject_session_legend(report, ax, subjects, {s: markers[s] for s in sessions}, 1.02)
     caption = (f"RMS residual [ms] of the pairs of Computer 1's switch-angle crossings and "
-               f"Computer 2's switch edges, per trial with the session's clock applied; colour: "
-               f"subject, marker: session; n = {len(ok)} trials, {len(subjects)} subjects.")
+               f"Computer 2's switch edges, one point per trial with the session's clock "
+               f"applied, by subject (colour) and session (marker); black bars: medians. "
+               f"n = {len(ok)} trials, {len(subjects)} subjects.")
     columns = [c for c in ("trial_id", "sync_resolution", "sync_offset_source", "sync_pairs",
                            "sync_rms_ms", "sync_max_ms", "sync_offset_s", "c1_stalls",
                            "c1_dropped_packets", "c1_max_gap_ms") if c in ok.columns]
@@ -270,6 +331,10 @@ def _sync_residuals(report: Report, trials: pd.DataFrame) -> str:
 
 
 def _included(trials: pd.DataFrame) -> pd.DataFrame:
+    trials = trials[[c for c in ("trial_id", "subject", "session", "trial", "active", "muscle",
+                                 "onset_set_deg", "offset_set_deg", "sweep", "status",
+                                 "included", "mean_power_w", "mean_power_ci95_w", "stim_on_deg",
+                                 "stim_off_deg") if c in trials.columns]]
     ok = trials[(trials["status"] == "ok") & trials["included"].fillna(False).astype(bool)]
     if "mean_power_w" not in ok.columns:
         ok = ok.assign(mean_power_w=np.nan)
@@ -307,60 +372,95 @@ def _colour_bar(fig, ax, norm, cmap, label: str) -> None:
     bar.ax.yaxis.set_major_locator(MaxNLocator(5, integer=True))
 
 
-def _profile_figure(report: Report, profiles: pd.DataFrame | None,
+def _torque_by_trial(profiles: pd.DataFrame | None) -> pd.DataFrame | None:
+    """The ``cycling_profiles`` net torque as one row per trial (index ``trial_id``), one column
+    per angle bin, or None."""
+    if profiles is None or not len(profiles):
+        return None
+    return profiles.pivot_table(index="trial_id", columns="angle_deg", values="net_torque_nm",
+                                aggfunc="mean", observed=True)
+
+
+def _rows_of(torque: pd.DataFrame | None, trial_ids) -> pd.DataFrame | None:
+    """The rows of ``trial_ids`` that have a profile, or None."""
+    if torque is None:
+        return None
+    return torque.loc[torque.index.intersection(pd.Index(pd.unique(np.asarray(trial_ids))))]
+
+
+def _profile_lines(ax, bins: np.ndarray, curves: np.ndarray, values: np.ndarray, cmap,
+                   norm) -> None:
+    """Each row of ``curves`` against ``bins`` as one collection, coloured by ``values``."""
+    segments = np.stack([np.broadcast_to(bins, curves.shape), curves], axis=-1)
+    ax.add_collection(LineCollection(segments, colors=cmap(norm(values)), linewidths=0.9))
+    ax.autoscale_view()
+
+
+def _profile_figure(report: Report, torque: pd.DataFrame | None,
                     trials: pd.DataFrame) -> str:
     """Per muscle and sweep, the mean net torque profile of each firing-angle pair."""
-    if profiles is None or not len(profiles):
+    sweep = _sweep_trials(trials).set_index("trial_id")
+    torque = _rows_of(torque, sweep.index)
+    if torque is None or not len(torque):
         return ""
-    sweep = _sweep_trials(trials)
-    keep = sweep[["trial_id", "subject", "session", "muscle", "onset_set_deg",
-                  "offset_set_deg", "sweep"]]
-    merged = profiles[["trial_id", "angle_deg", "net_torque_nm"]].merge(keep, on="trial_id")
-    if not len(merged):
+    sweep = sweep[sweep.index.isin(torque.index)]      # in the table's order
+    if not len(sweep):
         return ""
-    muscles = _muscles(merged)
-    fig, axes = plt.subplots(2, len(muscles), figsize=(9.8, 5.6), sharex=True, sharey=True,
-                             squeeze=False)
+    bins = torque.columns.to_numpy(dtype=float)
+    muscles = _muscles(sweep)
+    fig, axes = plt.subplots(2, len(muscles), figsize=(9.8, 5.6), squeeze=False)
     fig.subplots_adjust(left=0.07, right=0.915, bottom=0.09, top=0.945, wspace=0.45,
                         hspace=0.2)
-    cmap = plt.get_cmap("viridis")
-    for row, (kind, set_col, _) in enumerate(SWEEPS):
-        rows = _sweep_rows(merged, kind)
-        # one mean profile per set-angle pair: a row of angle bins each
-        mean = (rows.groupby(["muscle", "onset_set_deg", "offset_set_deg", "angle_deg"])
-                ["net_torque_nm"].mean().unstack("angle_deg"))
-        bins = mean.columns.to_numpy(dtype=float)
+    cmap = plt.get_cmap("viridis", 12)
+    for row, (kind, _, _) in enumerate(SWEEPS):
+        rows = _sweep_rows(sweep, kind)
         for col, muscle in enumerate(muscles):
             ax = axes[row, col]
             ax.axhline(0, color="k", lw=0.4)
             g = rows[rows["muscle"] == muscle]
             if len(g):
-                lines = mean.loc[muscle]
-                varied = lines.index.get_level_values(set_col).to_numpy(dtype=float)
+                # one mean profile per pair of set angles
+                mean = torque.loc[g.index].groupby(
+                    [g["onset_set_deg"].to_numpy(), g["offset_set_deg"].to_numpy()]).mean()
+                varied = mean.index.get_level_values(0 if kind == "onset" else 1)
+                varied = _unwrapped(varied, varied)
                 low, high = varied.min(), varied.max()
                 norm = Normalize(low, high if high > low else low + 1.0)
-                for angle, values in zip(varied, lines.to_numpy()):
-                    ax.plot(bins, values, lw=0.9, color=cmap(norm(angle)))
+                _profile_lines(ax, bins, mean.to_numpy(dtype=float), varied, cmap, norm)
                 _colour_bar(fig, ax, norm, cmap, f"set {kind} [°]")
-                ax.set_title(f"{muscle}, {kind} sweep: {g['trial_id'].nunique()} trials, "
-                             f"{g['subject'].nunique()} subj.", fontsize=LABEL_PT)
+                _title(ax, f"{muscle}, {kind} sweep: {len(g)} trials, "
+                           f"{g['subject'].nunique()} subj.")
             else:
-                ax.set_title(f"{muscle}, {kind} sweep: no trials", fontsize=LABEL_PT)
+                _title(ax, f"{muscle}, {kind} sweep: no trials")
             ax.set_xticks([0, 90, 180, 270, 360])
             _style(ax)
             if row == 1:
                 ax.set_xlabel("crank angle [° from TDC]", fontsize=LABEL_PT)
             if col == 0:
                 ax.set_ylabel("net crank torque [N·m]", fontsize=LABEL_PT)
-    n_trials, n_subjects = merged["trial_id"].nunique(), merged["subject"].nunique()
-    sessions = ", ".join(str(s) for s in pd.unique(merged["session"]))
+    _same_limits(axes)
+    sessions = ", ".join(str(s) for s in pd.unique(sweep["session"]))
     caption = (f"Net crank torque [N·m] against crank angle over the six power revolutions, "
                f"mean over the trials (subjects and sessions {sessions} pooled) with the same "
                f"set onset and offset angles; colour: the set angle the sweep varies, on each "
-               f"panel's own scale. n = {n_trials} trials, {n_subjects} subjects.")
+               f"panel's own scale. n = {len(sweep)} trials, {sweep['subject'].nunique()} "
+               "subjects.")
     return (f"<h3>{PROFILES}</h3><p>Each line is one pair of set firing angles of the sweeps "
             "(seed 003 §4.4.4); the upper row varies the onset, the lower the offset.</p>"
             + report.figure(fig, "cycling-torque-profiles", caption))
+
+
+def _unwrapped(angles_deg, about_deg) -> np.ndarray:
+    """Angles [°] of a sweep shown within ±180° of the circular mean (in [0°, 360°)) of
+    ``about_deg``, its set angles: a sweep across 0° stays contiguous (355° → −5° next to 20°).
+    """
+    angles = np.asarray(angles_deg, dtype=float)
+    about = np.radians(np.asarray(about_deg, dtype=float))
+    about = about[np.isfinite(about)]
+    if not about.size:
+        return angles
+    centre = np.degrees(np.arctan2(np.sin(about).mean(), np.cos(about).mean())) % 360.0
+    return centre + (angles - centre + 180.0) % 360.0 - 180.0
 
 
 def _power_vs_angles(report: Report, trials: pd.DataFrame) -> str:
@@ -373,28 +473,39 @@ def _power_vs_angles(report: Report, trials: pd.DataFrame) -> str:
     markers = _session_markers(trials)
     markers = {s: m for s, m in markers.items() if s in set(act["session"])}
     subjects = _subjects(report, act)
-    fig, axes = plt.subplots(2, len(muscles), figsize=(9.8, 5.6), sharey=True, squeeze=False)
+    fig, axes = plt.subplots(2, len(muscles), figsize=(9.8, 5.6), squeeze=False)
     fig.subplots_adjust(left=0.07, right=0.86, bottom=0.09, top=0.945, wspace=0.12,
                         hspace=0.38)
-    for row, (kind, _, measured) in enumerate(SWEEPS):
+    for row, (kind, set_col, measured) in enumerate(SWEEPS):
         rows = _sweep_rows(act, kind)
         for col, muscle in enumerate(muscles):
             ax = axes[row, col]
             g = rows[rows["muscle"] == muscle]
-            for (subject, session), h in g.groupby(["subject", "session"], sort=False):
-                h = h.sort_values(measured)
-                x, y = h[measured].to_numpy(float), h["mean_power_w"].to_numpy(float)
-                colour = report.subject_colour(subject)
-                if "mean_power_ci95_w" in h:
-                    ci = h["mean_power_ci95_w"].to_numpy(float)
-                    ax.vlines(x, y - ci, y + ci, color=colour, lw=0.6)
-                ax.plot(x, y, marker=markers[session], ms=4, lw=0.6, color=colour, mfc="none",
-                        mew=0.9)
-            ax.set_title(f"{muscle}, {kind} sweep", fontsize=LABEL_PT)
+            g = g.assign(shown=_unwrapped(g[measured], g[set_col])).sort_values(
+                ["subject", "session", "shown"])
+            x, y = g["shown"].to_numpy(float), g["mean_power_w"].to_numpy(float)
+            colours = np.array([report.subject_colour(str(v)) for v in g["subject"]])
+            if "mean_power_ci95_w" in g:       # each trial's interval: one collection
+                ci = g["mean_power_ci95_w"].to_numpy(float)
+                bars = np.stack([np.stack([x, y - ci], 1), np.stack([x, y + ci], 1)], 1)
+                ax.add_collection(LineCollection(bars, colors=colours, linewidths=0.6))
+            runs = [h.index for _, h in g.groupby(["subject", "session"], sort=False)]
+            where = pd.Series(np.arange(len(g)), index=g.index)
+            ax.add_collection(LineCollection(   # each subject's sweep in one session
+                [np.stack([x[where[i]], y[where[i]]], 1) for i in runs],
+                colors=[colours[where[i[0]]] for i in runs], linewidths=0.6))
+            for session, marker in markers.items():
+                mine = (g["session"] == session).to_numpy()
+                if mine.any():
+                    ax.scatter(x[mine], y[mine], s=18, marker=marker, facecolors="none",
+                               edgecolors=colours[mine], linewidths=0.9)
+            ax.autoscale_view()
+            _title(ax, f"{muscle}, {kind} sweep")
             ax.set_xlabel(f"measured {kind} angle [°]", fontsize=LABEL_PT)
             _style(ax)
             if col == 0:
                 ax.set_ylabel("mean power [W]", fontsize=LABEL_PT)
+    _same_limits(axes, x=False)
     _subject_session_legend(report, fig, subjects, markers, 0.875, 0.945)
     caption = (f"Mean net power [W] over six revolutions of each included sweep trial against "
                f"its measured onset (upper row) or offset (lower row) angle; bars: the trial's "
@@ -416,15 +527,12 @@ def _fatigue_heading(session: str | None) -> str:
 
 
 def _fatigue(report: Report, fatigue: pd.DataFrame | None,
-             profiles: pd.DataFrame | None) -> str:
+             torque: pd.DataFrame | None) -> str:
     """The fatigue session's power against time per subject and its torque profiles by time."""
     if fatigue is None or not len(fatigue):
         return ""
     subjects = _subjects(report, fatigue)
-    prof = None
-    if profiles is not None and len(profiles):
-        prof = profiles[["trial_id", "angle_deg", "net_torque_nm"]].merge(
-            fatigue[["trial_id", "time_min"]], on="trial_id")
+    prof = _rows_of(torque, fatigue["trial_id"])
     with_profiles = prof is not None and len(prof) > 0
     fig, axes = plt.subplots(1, 2 if with_profiles else 1, figsize=(9.6, 3.4), squeeze=False)
     fig.subplots_adjust(left=0.075, right=0.9 if with_profiles else 0.85, bottom=0.15,
@@ -436,25 +544,25 @@ def _fatigue(report: Report, fatigue: pd.DataFrame | None,
                 color=report.subject_colour(subject), label=subject)
     ax.set_xlabel("time [min]", fontsize=LABEL_PT)
     ax.set_ylabel("mean power [% of first trial]", fontsize=LABEL_PT)
-    ax.set_title("power per subject", fontsize=LABEL_PT)
+    _title(ax, "power per subject")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=LEGEND_PT, frameon=False,
               title="subject", title_fontsize=LEGEND_PT)
     _style(ax)
     if with_profiles:
         ax = axes[0, 1]
-        cmap = plt.get_cmap("plasma")
-        mean = prof.groupby(["time_min", "angle_deg"])["net_torque_nm"].mean().unstack()
+        cmap = plt.get_cmap("plasma", 12)
+        time_min = fatigue.set_index("trial_id")["time_min"].reindex(prof.index)
+        mean = prof.groupby(time_min.to_numpy()).mean()
         times = mean.index.to_numpy(dtype=float)
         norm = Normalize(times.min(), times.max() if times.max() > times.min()
                          else times.min() + 1.0)
         ax.axhline(0, color="k", lw=0.4)
-        bins = mean.columns.to_numpy(dtype=float)
-        for time_min, values in zip(times, mean.to_numpy()):
-            ax.plot(bins, values, lw=0.9, color=cmap(norm(time_min)))
+        _profile_lines(ax, prof.columns.to_numpy(dtype=float), mean.to_numpy(dtype=float),
+                       times, cmap, norm)
         ax.set_xticks([0, 90, 180, 270, 360])
         ax.set_xlabel("crank angle [° from TDC]", fontsize=LABEL_PT)
         ax.set_ylabel("net crank torque [N·m]", fontsize=LABEL_PT)
-        ax.set_title("torque profile, mean over subjects", fontsize=LABEL_PT)
+        _title(ax, "torque profile, mean over subjects")
         _colour_bar(fig, ax, norm, cmap, "time [min]")
         _style(ax)
     session = _fatigue_session(report)
@@ -485,8 +593,9 @@ def _merged_trace(report: Report, trace: pd.DataFrame | None) -> str:
               if col in trace and not trace[col].astype(bool).any()]
     note = (" In this trial " + " and ".join(absent) + ".") if absent else ""
     caption = (f"One trial ({tid}, {duration_s:.0f} s, right leg): crank angle [°] resampled at "
-               f"Computer 2's samples with Computer 1's switch-angle crossings, the switch [V]; "
-               f"flags; pedal forces [N]; gross, passive and net crank torque [N·m]; net power "
+               f"Computer 2's samples with Computer 1's switch-angle crossings and the switch "
+               f"[V]; stimulation, filled pedal-angle gaps and Computer 1 stalls; pedal forces "
+               f"[N]; gross, passive and net crank torque [N·m]; net power "
                f"[W] and its mean over the six power revolutions.{note}")
     return (f"<h3>{html.escape(_trace_heading(trace))}</h3><p>The same figure for any trial: "
             "`nmes inspect TRIAL`.</p>"
@@ -499,39 +608,39 @@ def cycling_section(report: Report) -> str | None:
     Trial counts and failures, the session clocks, synchronisation residuals, net torque
     profiles, power against firing angles, the fatigue session and one trial's merged signals.
     """
-    trials = report.get("cycling_trials")
-    if trials is None or trials.empty:
+    trials = _cycling_trials(report)
+    if trials is None:
         return None
-    ok = trials[trials["status"] == "ok"]
-    profiles = report.get("cycling_profiles")
+    torque = _torque_by_trial(report.get("cycling_profiles"))
     return "".join([
         f"<h2>{SECTION}</h2>",
         _trials_summary(report, trials),
         _session_clocks(report, report.get("cycling_sessions")),
         _sync_residuals(report, trials),
-        _profile_figure(report, profiles, trials),
+        _profile_figure(report, torque, trials),
         _power_vs_angles(report, trials),
-        _fatigue(report, report.get("cycling_fatigue"), profiles),
+        _fatigue(report, report.get("cycling_fatigue"), torque),
         _merged_trace(report, report.get("cycling_trace")),
     ])
 
 
 def key_results(report: Report) -> list[KeyResult]:
     """Trial counts, the clock drift's range, mean power per muscle group and the fatigue."""
-    trials = report.get("cycling_trials")
-    if trials is None or trials.empty:
+    trials = _cycling_trials(report)
+    if trials is None:
         return []
     out = []
     ok = trials["status"] == "ok"
     included = trials["included"].fillna(False).astype(bool)
     out.append(KeyResult(
         "FES cycling trials",
-        html.escape(f"{len(trials)} trials of {_plural(trials['subject'].nunique(), 'subject')}:"
+        html.escape(f"{_plural(len(trials), 'trial')} of "
+                    f"{_plural(trials['subject'].nunique(), 'subject')}:"
                     f" {int(ok.sum())} synchronised and processed, {int(included.sum())} "
                     "included in the results."), SECTION))
 
     sessions = report.get("cycling_sessions")
-    if sessions is not None and len(sessions):
+    if sessions is not None and len(sessions) and "drift_ppm" in sessions:
         drift = sessions["drift_ppm"].astype(float)
         finite = np.isfinite(drift)
         if finite.any():
@@ -539,18 +648,22 @@ def key_results(report: Report) -> list[KeyResult]:
             text = (f"{_number(drift[finite].min())} to {_number(drift[finite].max())} ppm "
                     f"across {_plural(int(finite.sum()), 'session')} of "
                     f"{_plural(sessions.loc[finite, 'subject'].nunique(), 'subject')} "
-                    f"(each SE ≤ {_number(se.max(), '.2f')} ppm)")
+                    + (f"(each SE ≤ {_number(se.max(), '.2f')} ppm)" if np.isfinite(se).any()
+                       else "(SE not estimable)"))
             if (~finite).any():
                 text += f"; not estimable in {_plural(int((~finite).sum()), 'session')}"
         else:
-            text = "not estimable in any session"
-        rms = trials.loc[ok, "sync_rms_ms"].astype(float)
-        rms = rms[np.isfinite(rms)]
-        if len(rms):
-            text += (f"; per-trial pairing RMS residual median {_number(rms.median(), '.2f')} "
-                     f"ms, max {_number(rms.max(), '.2f')} ms (n = {len(rms)} trials)")
-        out.append(KeyResult("Cycling clock drift (Computer 2 vs Computer 1)",
+            text = "not estimable in any session (QA check `clock_drift`)"
+        out.append(KeyResult("Cycling clock drift (Computer 2 against Computer 1)",
                              html.escape(text + "."), CLOCKS))
+    rms = trials.loc[ok, "sync_rms_ms"].astype(float)
+    rms = rms[np.isfinite(rms)]
+    if len(rms):
+        out.append(KeyResult(
+            "Cycling synchronisation residual",
+            html.escape(f"pairing RMS residual per trial: median {_number(rms.median(), '.2f')} "
+                        f"ms, range {_number(rms.min(), '.2f')}–{_number(rms.max(), '.2f')} ms "
+                        f"(n = {len(rms)} trials)."), RESIDUALS))
 
     act = _sweep_trials(trials)
     act = act[act["mean_power_w"].notna()]
@@ -560,12 +673,12 @@ def key_results(report: Report) -> list[KeyResult]:
             per_subject = act[act["muscle"] == muscle].groupby("subject")["mean_power_w"].mean()
             parts.append(f"{muscle} {_mean_sd(per_subject, '.2f', 'W')} "
                          f"(n = {_plural(len(per_subject), 'subject')})")
-        sessions_used = ", ".join(dict.fromkeys(act["session"]))
+        sessions_used = ", ".join(str(s) for s in pd.unique(act["session"]))
         out.append(KeyResult(
-            "Mean power per muscle group",
-            html.escape("; ".join(parts) + f". Mean ± SD over subjects of each subject's mean "
-                        f"over its {len(act)} included sweep trials in total ({sessions_used}; "
-                        "all firing angles pooled)."), POWER))
+            "Mean cycling power per muscle group",
+            html.escape("; ".join(parts) + ". Mean ± SD over subjects of each subject's mean "
+                        f"power over its included sweep trials, all firing angles pooled "
+                        f"({len(act)} trials in {sessions_used})."), POWER))
 
     fatigue = report.get("cycling_fatigue")
     if fatigue is not None and len(fatigue):

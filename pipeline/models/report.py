@@ -34,9 +34,9 @@ VARIANT_LABEL = {"literature": "literature constants", "fitted": "fitted constan
 #: The headings of the section (key results link to them).
 H_TORQUE_ANGLE = "Torque–angle: measured vs modelled"
 H_TORQUE_VELOCITY = "Torque–velocity: measured vs modelled"
-H_FAILED = "Failed fits"
-H_ERRORS = "Fit errors"
-H_CONSTANTS = "Fitted constants"
+H_FAILED = "Failed model fits"
+H_ERRORS = "Model fit errors"
+H_CONSTANTS = "Fitted model constants"
 H_CURVES = "Moment arm and force–length curves"
 H_INTERACTION = "Parameter interaction (seed 000 §5.4)"
 H_INTERACTION_TABLES = "Parameter interaction: moves, correlation and tests"
@@ -76,6 +76,11 @@ def _colours(report: Report, subjects: list[str]) -> dict[str, str]:
 def _names(items) -> str:
     items = list(items)
     return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
+
+
+def _count(n: int, word: str, plural: str | None = None) -> str:
+    """"1 subject", "2 subjects"."""
+    return f"{n} {word}" if n == 1 else f"{n} {plural or word + 's'}"
 
 
 def _mean(values) -> float:
@@ -151,8 +156,8 @@ def _torque_angle_html(report: Report, pred: pd.DataFrame) -> str:
     caption = (f"Isometric knee-extension torque against knee angle, normalised to each subject's "
                f"maximum (points, measured) with the model scaled onto it (dashed: literature "
                f"constants, left; solid: the subject's fitted constants, right); one colour per "
-               f"subject, n = {len(subjects)} subjects, {n_points} angles.{note}")
-    return f"<h3>{H_TORQUE_ANGLE}</h3>" + report.figure(fig, "torque-angle", caption)
+               f"subject, n = {_count(len(subjects), 'subject')}, {_count(n_points, 'angle')}.{note}")
+    return f"<h3>{H_TORQUE_ANGLE}</h3>" + report.figure(fig, "model-torque-angle", caption)
 
 
 def _torque_velocity_html(report: Report, pred: pd.DataFrame) -> str:
@@ -173,9 +178,9 @@ def _torque_velocity_html(report: Report, pred: pd.DataFrame) -> str:
     caption = (f"Isokinetic knee-extension torque at 60° against extension velocity, divided by "
                f"the subject's isometric torque at 60° (points, measured), and the model on the "
                f"same scale (dashed: literature constants, left; solid: fitted Hill a and b, "
-               f"right); one colour per subject, n = {len(subjects)} subjects, {n_points} "
-               f"velocities.{note}")
-    return f"<h3>{H_TORQUE_VELOCITY}</h3>" + report.figure(fig, "torque-velocity", caption)
+               f"right); one colour per subject, n = {_count(len(subjects), 'subject')}, "
+               f"{_count(n_points, 'velocity', 'velocities')}.{note}")
+    return f"<h3>{H_TORQUE_VELOCITY}</h3>" + report.figure(fig, "model-torque-velocity", caption)
 
 
 # --------------------------------------------------------------------------- fits
@@ -310,7 +315,7 @@ def _interaction_fig(pred: pd.DataFrame, curves: pd.DataFrame, steps: pd.DataFra
                          (axes[1], "torque_velocity", "velocity_dps")):
         d = pred[pred["curve"] == curve]
         ax.plot(d[x], d["measured_normalised"], "o", color="#aaa", ms=3,
-                label=f"measured, {len(_subjects(d))} subjects")
+                label=f"measured, {_count(len(_subjects(d)), 'subject')}")
     rms = steps.set_index("step") if len(steps) else pd.DataFrame()
 
     def label(step, column):
@@ -350,7 +355,7 @@ def _interaction_html(report: Report, pred: pd.DataFrame, curves: pd.DataFrame,
     n_subjects = len(set(_subjects(pred)))
     caption = ("The model of each interaction step (black lines, RMS error as % of the normalised "
                "maximum in the legend) over every subject's measured points (grey, pooled, "
-               f"n = {n_subjects} subjects). Left: torque ÷ maximum against knee angle [° "
+               f"n = {_count(n_subjects, 'subject')}). Left: torque ÷ maximum against knee angle [° "
                "flexion]; right: torque at 60° ÷ isometric torque against extension velocity "
                "[°/s].")
     if len(failed):
@@ -362,8 +367,11 @@ def _interaction_html(report: Report, pred: pd.DataFrame, curves: pd.DataFrame,
                      + "; ".join(f"<b>{html.escape(str(r['step']))}</b>: "
                                  f"{html.escape(str(r['fit_reason']))}"
                                  for _, r in failed.iterrows()) + "</p>")
-    parts.append(report.table(steps, name="model_interaction",
-                              caption="Each step's constants and RMS errors."))
+    parts.append(report.table(steps.drop(columns=["fit_reason"], errors="ignore"),
+                              name="model_interaction",
+                              caption="Each step's constants and RMS errors (the reasons of "
+                                      "failed steps above)."
+                              if len(failed) else "Each step's constants and RMS errors."))
     parts.append(f"<h3>{H_INTERACTION_TABLES}</h3>")
     if moves is not None and len(moves):
         parts.append(report.table(moves, name="model_interaction_moves",
@@ -430,7 +438,7 @@ def _cycling_fig(prof: pd.DataFrame, agree: pd.DataFrame, picks: dict[str, list[
             subject = str(first["subject"])
             ax.axhline(0, color="#ccc", lw=0.6)
             ax.plot(t["angle_deg"], t["measured_torque_nm"], color=colours.get(subject, "#333"),
-                    lw=1.6)
+                    lw=2.4, alpha=0.85)       # wide: a model line on top leaves it visible
             ax.plot(t["angle_deg"], t["literature_torque_nm"], color="k", lw=1,
                     ls=VARIANT_STYLE["literature"])
             r = f"r {r_of.get((ids[col], 'literature'), np.nan):.2f}"
@@ -449,7 +457,7 @@ def _cycling_fig(prof: pd.DataFrame, agree: pd.DataFrame, picks: dict[str, list[
                 axes[row, col].set_xlabel("crank angle [°]")
                 axes[row, col].xaxis.set_tick_params(labelbottom=True)
                 break
-    handles = [Line2D([], [], color="#888", lw=1.6, label="measured (subject's colour)"),
+    handles = [Line2D([], [], color="#888", lw=2.4, label="measured (subject's colour)"),
                Line2D([], [], color="k", lw=1, ls="--", label="model, literature constants"),
                Line2D([], [], color="k", lw=1, ls="-", label="model, fitted constants")]
     fig.legend(handles=handles, loc="outside lower center", ncols=3)
@@ -479,7 +487,7 @@ def _crank_torque_html(report: Report, prof: pd.DataFrame, agree: pd.DataFrame,
                    f"colour) and modelled (dashed: literature constants; solid: the subject's "
                    f"fitted constants, quadriceps only). One row per stimulated muscle group, the "
                    f"first trial of up to {per_muscle} subjects each ({n_shown} of "
-                   f"{agree['trial_id'].nunique()} trials shown); panel titles give the subject, "
+                   f"{_count(agree['trial_id'].nunique(), 'trial')} shown); panel titles give the subject, "
                    f"the firing angles and r (literature / fitted). Every trial's r is in the "
                    f"table under {H_AGREEMENT}.")
         parts.append(report.figure(_cycling_fig(prof, agree, picks, colours), "crank-torque",
@@ -564,11 +572,11 @@ def _fit_error_finding(summary: pd.DataFrame, curve: str) -> str | None:
     fit = per.loc[ok, "rms_fitted_percent"].astype(float)
     n_lit, n_fit = int(lit.notna().sum()), int(fit.notna().sum())
     if n_lit:
-        text = f"literature constants {_mean(lit):.1f} % (n = {n_lit} subjects)"
+        text = f"literature constants {_mean(lit):.1f} % (n = {_count(n_lit, 'subject')})"
     else:
         text = "literature constants not estimable (no subject's RMS error)"
     if n_fit:
-        text += f", fitted {_mean(fit):.1f} % (n = {n_fit} subjects)"
+        text += f", fitted {_mean(fit):.1f} % (n = {_count(n_fit, 'subject')})"
     else:
         text += ", fitted not estimable: every subject's fit failed"
     over = summary[(summary["subject"] == "all") & (summary["curve"] == curve)]
@@ -594,12 +602,12 @@ def key_results(report: Report) -> list[KeyResult]:
         by = _agreement_by(agree, ["muscle", "variant"])
         items = [f"{r['muscle']}, {r['variant']} constants: r = {r['pearson_r_mean']:.2f} "
                  f"(range {r['pearson_r_min']:.2f}–{r['pearson_r_max']:.2f}; "
-                 f"{r['n_trials']} trials, {r['n_subjects']} subjects)" for _, r in by.iterrows()]
+                 f"{_count(r['n_trials'], 'trial')}, {_count(r['n_subjects'], 'subject')})" for _, r in by.iterrows()]
         n_empty = agree.loc[agree["pearson_r"].isna(), "trial_id"].nunique()
         text = ("mean Pearson r between measured and modelled crank torque: " + "; ".join(items)
                 if items else "not estimable: no trial has a bin to compare")
         if n_empty:
-            text += f" ({n_empty} trials without a bin left out)"
+            text += f" ({_count(n_empty, 'trial')} without a bin left out)"
         summary = report.get("model_fit_summary")
         if summary is not None and len(summary) and "fit_status" in summary:
             failed = sorted({str(s) for s in summary.loc[(summary["subject"] != "all")

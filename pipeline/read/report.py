@@ -44,7 +44,7 @@ def _session_figure(report: Report, session: str, frame: pd.DataFrame):
     for ax, (computer, channel) in zip(axes.ravel(), drawn):
         part = frame[(frame["computer"] == computer) & (frame["channel"] == channel)]
         for subject, g in part.groupby("subject", sort=False):
-            x, y = display_points(g["time_s"].to_numpy(), g["value"].to_numpy(), 1200)
+            x, y = display_points(g["time_s"].to_numpy(), g["value"].to_numpy(), 700)
             ax.plot(x, y, lw=0.6, color=report.subject_colour(subject), label=subject)
         unit = part["unit"].iloc[0]
         low, high = float(np.nanmin(part["value"])), float(np.nanmax(part["value"]))

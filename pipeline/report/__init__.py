@@ -250,7 +250,8 @@ main{margin-left:var(--nav);padding:0 2em 3em;max-width:1100px;box-sizing:border
  overflow-wrap:break-word}
 h1{font-size:1.6em} summary{cursor:pointer} summary h2,summary h3{display:inline}
 section{border-top:1px solid #ddd;margin-top:1em;padding-top:.3em}
-.table-scroll{overflow:auto;max-width:100%;max-height:36em;border:1px solid #e3e3e3;margin:.3em 0}
+.table-scroll{overflow:auto;width:fit-content;max-width:100%;max-height:36em;border:1px solid #e3e3e3;
+ margin:.3em 0}
 table.data{border-collapse:collapse;font-size:12px}
 table.data td,table.data th{border-bottom:1px solid #e6e6e6;padding:2px 6px;text-align:left;
  vertical-align:top}
@@ -302,6 +303,8 @@ def _write_figures(folder: Path, figures: list[FigureFile]) -> None:
 
 
 _WORKER: dict = {}
+#: Sections of a few small tables and no figure.
+_LIGHT_SECTIONS = (key_results_section, overview_section, qa_section, provenance_section)
 
 
 def _build_section(index: int) -> tuple[str | None, list[FigureFile]]:
@@ -321,7 +324,13 @@ def _build_sections(processed_dir: Path, href: str, jobs: int
     if jobs > 1 and count > 1 and "fork" in multiprocessing.get_all_start_methods():
         context = multiprocessing.get_context("fork")
         with ProcessPoolExecutor(min(jobs, count), mp_context=context) as pool:
-            built = list(pool.map(_build_section, range(count)))
+            # longest first, so that no long section starts last: the stage sections (figures)
+            # and the appendix (the raw signals, the longest) before the short tables
+            first = [i for i, section in enumerate(sections())
+                     if section not in _LIGHT_SECTIONS]
+            order = [*first[::-1], *(i for i in range(count) if i not in first)]
+            done = dict(zip(order, pool.map(_build_section, order)))
+            built = [done[i] for i in range(count)]
     else:
         built = [_build_section(i) for i in range(count)]
     parts, figures = [], []

@@ -46,10 +46,8 @@ _NAME = re.compile(r"[A-Za-z](?:[A-Za-z0-9_*]|<[A-Za-z_]+>"
 _FORMULA = re.compile(r"([A-Za-z][A-Za-z0-9_]*)\s*=\s*\S")
 _HEADING = re.compile(r"(#{1,6})\s+(.*)")
 _BULLET = re.compile(r"\s*[*-]\s+")
-# a non-indented line that opens a table's column list: `T`: `…  /  `T` (note): `…  /  **`T`**;
-# after a sentence's end, also `T` (a note going on to the next line
-_LIST_OPENER = re.compile(r"(\*\*)?`[A-Za-z][A-Za-z0-9_]*`(\*\*)?\s*(\([^()]*\)\s*)?:\s*`")
-_NEW_SENTENCE_OPENER = re.compile(r"(\*\*)?`[A-Za-z][A-Za-z0-9_]*`(\*\*)?\s*[(:—]")
+# a line after a sentence's end that opens a new block: `T`: …, `T` (note…, **`T`** …
+_OPENER = re.compile(r"(\*\*)?`[A-Za-z][A-Za-z0-9_]*`(\*\*)?\s*[(:—]")
 _TRIGGER = re.compile(r"`([A-Za-z][A-Za-z0-9_]*)` columns(?:\s*\([^()]*\))?:\s*"
                       r"|Columns of `([A-Za-z][A-Za-z0-9_]*)`:\s*|\bColumns:?\s*(?=`)")
 _ABBREVIATIONS = ("e.g", "i.e", "Eq", "Fig", "vs", "cf", "etc", "approx", "no")
@@ -187,8 +185,8 @@ def _blocks(markdown: str):
             continue
         heading = _HEADING.match(line)
         starts = (not line.strip() or heading or line.startswith("|") != (kind == "table")
-                  or _BULLET.match(line) or _LIST_OPENER.match(line)
-                  or (lines and lines[-1].endswith(".") and _NEW_SENTENCE_OPENER.match(line))
+                  or _BULLET.match(line)
+                  or (lines and lines[-1].endswith(".") and _OPENER.match(line))
                   or (not lines and line.startswith("    ")))
         if starts and lines:
             yield kind, lines, table
