@@ -47,6 +47,9 @@ __all__ = ["UNITS", "FigureFile", "Report", "Tables", "column_label", "display_p
 matplotlib.rcParams["svg.hashsalt"] = "nmes"
 matplotlib.rcParams["svg.fonttype"] = "none"
 matplotlib.rcParams["savefig.dpi"] = 100
+# Titles at a fixed height above their axes: placing them around tick labels is redone at every
+# draw (the same place for every figure here, which has no ticks above an axes).
+matplotlib.rcParams["axes.titley"] = 1.0
 
 #: Unit suffixes of nmes's column names (docs/output-layout.md) and how a header shows them;
 #: the longest suffix that matches wins.

@@ -269,7 +269,7 @@ details.qa-group{margin:.2em 0 .2em 1em} ul.key-results li{margin:.3em 0}
 @media print{
  nav#contents,.qa-filters{display:none} main{margin:0;max-width:none;padding:0}
  .table-scroll{overflow:visible;max-height:none;border:0}
- table.data{table-layout:fixed;width:100%;font-size:6.5pt}
+ table.data{width:100%;font-size:6.5pt}
  table.data td,table.data th{overflow-wrap:anywhere;white-space:normal;position:static}
  h2,h3,h4,summary,.table-caption,.table-source{break-after:avoid}
  figure,tr,li{break-inside:avoid} figure img{max-width:100%}
@@ -283,7 +283,8 @@ function qaFilter(){const st=document.getElementById('qa-filter-stage').value,
  document.querySelectorAll('details.qa-group').forEach(function(d){
   d.hidden=(st&&d.dataset.stage!==st)||(su&&d.dataset.status!==su);});}
 window.addEventListener('beforeprint',function(){
- document.querySelectorAll('details').forEach(function(d){d.open=true;});});
+ document.querySelectorAll('details').forEach(function(d){
+  if(!d.matches('.qa-group:not([data-status=fail])'))d.open=true;});});
 """
 
 
