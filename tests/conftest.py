@@ -123,3 +123,19 @@ def copy_study(tmp_path):
         shutil.copytree(source, target)
         return target
     return _copy
+
+
+class FakeTables:
+    """The :class:`pipeline.render.Tables` interface over a dict of hand-made frames."""
+
+    def __init__(self, frames: dict):
+        self.frames = frames
+
+    def get(self, name):
+        return self.frames.get(name)
+
+    def settings(self):
+        return {}
+
+    def document(self, name):
+        return {}

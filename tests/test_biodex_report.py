@@ -14,23 +14,10 @@ from pipeline.biodex import report as biodex
 from pipeline.registry import KeyResult
 from pipeline.render import Report, Tables
 
+from .conftest import FakeTables
+
 matplotlib.use("Agg")
 
-
-class FakeTables:
-    """The :class:`pipeline.render.Tables` interface over a dict of frames."""
-
-    def __init__(self, frames: dict[str, pd.DataFrame]):
-        self.frames = frames
-
-    def get(self, name):
-        return self.frames.get(name)
-
-    def settings(self):
-        return {}
-
-    def document(self, name):
-        return {}
 
 
 def _contraction(subject, angle_deg, rise_delay_ms, session="isometric", included=True):

@@ -14,25 +14,12 @@ import pytest
 from matplotlib.colors import to_rgba
 
 from pipeline.render import Report, slug
+
+from .conftest import FakeTables
 from pipeline.stats import report as stats_report
 
 NAN = math.nan
 
-
-class FakeTables:
-    """The ``Tables`` interface over a dict of frames."""
-
-    def __init__(self, frames: dict[str, pd.DataFrame]):
-        self.frames = frames
-
-    def get(self, name):
-        return self.frames.get(name)
-
-    def settings(self):
-        return {}
-
-    def document(self, name):
-        return {}
 
 
 def _anova_rows():

@@ -19,7 +19,7 @@ import pandas as pd
 from matplotlib.lines import Line2D
 
 from ..registry import KeyResult
-from ..render import SUBJECT_PALETTE, Report, format_values
+from ..render import Report, format_values
 from .compare import CURVE_LABEL
 
 __all__ = ["key_results", "model_section"]
@@ -66,11 +66,8 @@ def _subjects(frame: pd.DataFrame) -> list[str]:
 
 
 def _colours(report: Report, subjects: list[str]) -> dict[str, str]:
-    """Each subject's report colour; subjects the inventory does not list (hand-made tables)
-    take the palette in their order here, so that they stay apart."""
-    known = set(report.subjects())
-    return {s: report.subject_colour(s) if s in known else SUBJECT_PALETTE[i % len(SUBJECT_PALETTE)]
-            for i, s in enumerate(subjects)}
+    """Each subject's report colour (:meth:`pipeline.render.Report.subject_colour`)."""
+    return {s: report.subject_colour(s) for s in subjects}
 
 
 def _names(items) -> str:
