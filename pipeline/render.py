@@ -22,6 +22,7 @@ import math
 import os
 import re
 import unicodedata
+import urllib.parse
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -262,7 +263,8 @@ def _fewer_ticks(fig) -> None:
     is most of a figure's drawing time."""
     for ax in fig.axes:
         for axis in (ax.xaxis, ax.yaxis):
-            if type(axis.get_major_locator()) is AutoLocator:
+            locator = axis.get_major_locator()
+            if type(locator) is AutoLocator and locator._nbins == "auto":  # not set by hand
                 axis.set_major_locator(MaxNLocator(nbins=5, steps=[1, 2, 2.5, 5, 10]))
 
 
@@ -315,7 +317,8 @@ class Report:
     def __init__(self, tables: Tables, csv_href: str = "",
                  definitions: Callable[[str | None, str], str | None] | None = None):
         self.tables = tables
-        self.csv_href = csv_href.rstrip("/")
+        # quoted and escaped once: a study name may hold ' # % & or spaces
+        self.csv_href = html.escape(urllib.parse.quote(csv_href.rstrip("/")), quote=True)
         self.definitions = definitions or (lambda table, column: None)
         self.figures: list[FigureFile] = []
         self._subjects: list[str] | None = None

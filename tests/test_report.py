@@ -174,3 +174,9 @@ def test_reruns_of_nmes_run_give_identical_reports(tiny_study, tmp_path):
     assert {k: v for k, v in digests[0].items() if k not in drop} == \
         {k: v for k, v in digests[1].items() if k not in drop}
     assert any(k.startswith("figures/") for k in digests[0])
+
+
+def test_table_links_are_quoted_for_any_study_name():
+    report = Report(Tables(Path(".")), "../../processed/Tom's study #2")
+    page = report.table(pd.DataFrame({"x": [1]}), name="qa")
+    assert "href='../../processed/Tom%27s%20study%20%232/qa.csv'" in page

@@ -165,10 +165,12 @@ def width_problems(driver, width_px: int) -> list[str]:
 
 
 def broken_links(driver) -> list[str]:
-    """``nav#contents a`` and ``a.cite`` links that are not ``#id`` of an element on the page."""
+    """``nav#contents a`` and ``a.cite`` links that are not ``#id`` of an element on the page,
+    and any other same-page link (``href="#…"``: key results, the figure list) that resolves to
+    nothing."""
     return driver.execute_script(DESCRIBE_JS + r"""
       const out = [];
-      for (const a of document.querySelectorAll('nav#contents a, a.cite')) {
+      for (const a of document.querySelectorAll('nav#contents a, a.cite, a[href^="#"]')) {
         const href = a.getAttribute('href') || '';
         const name = `${describe(a)} "${a.textContent.trim()}" links to`;
         if (!href.startsWith('#') || href.length < 2)
@@ -225,7 +227,8 @@ def qa_order_problems(driver) -> list[str]:
     return out
 
 
-BAD_TEXT = {"<NA>": re.compile(r"<NA>"), "NaN": re.compile(r"\bNaN\b"), "backtick": re.compile("`")}
+BAD_TEXT = {"<NA>": re.compile(r"<NA>"), "NaN": re.compile(r"\bnan\b", re.IGNORECASE),
+            "backtick": re.compile("`")}
 
 
 def bad_text(driver) -> list[str]:
@@ -505,10 +508,10 @@ def test_qa_groups_out_of_order_or_missing_are_found(browser, tmp_path):
 def test_bad_text_is_found_also_in_closed_details(browser, tmp_path):
     open_page(browser, page(tmp_path, "<table class='data'><tr><th>a</th></tr><tr><td>&lt;NA&gt;"
                             "</td></tr></table><details><summary>more</summary><p>mean NaN N·m, "
-                            "run `nmes`</p></details><p>Banana, NaNs and nan are words.</p>"))
+                            "run `nmes`</p></details><p>Banana and NaNs are words; r = nan is not.</p>"))
     problems = bad_text(browser)
     counts = [p.split(" in ")[0] for p in problems]
-    assert counts == ["1 × <NA>", "1 × NaN", "2 × backtick"], problems
+    assert counts == ["1 × <NA>", "2 × NaN", "2 × backtick"], problems   # Python's nan too
 
 
 def test_index_columns_are_found(browser, tmp_path):

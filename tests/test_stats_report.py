@@ -154,3 +154,11 @@ def test_a_panel_without_trials_is_named_in_a_sentence(report):
     assert "No trials, not drawn: quadriceps offset, hamstrings offset." in html
     assert "n = 2 subjects, 4 trials." in html         # two subjects × two sessions, one trial
     assert len(report.figures) == 1
+
+
+def test_an_interval_wider_than_a_revolution_is_called_uninformative():
+    row = pd.Series(_peak_row("hamstrings", "offset", a=1.0, b=-0.001, peak_deg=162.3,
+                              peak_mod360_deg=162.3, ci_low_deg=-1058.2, ci_high_deg=1382.9))
+    text = stats_report.peak_finding(row)
+    assert text.startswith("162.3° (95 % CI wider than a full revolution (2441°)")
+    assert "not informative" in text and "1382.9" not in text

@@ -572,7 +572,7 @@ def _fatigue(report: Report, fatigue: pd.DataFrame | None,
                   "each time. " if with_profiles else "")
                + f"n = {len(fatigue)} trials, {len(subjects)} subjects.")
     summary = fatigue.groupby("subject", sort=False)["decline_pct"].first().reset_index()
-    return (f"<h3>{_fatigue_heading(session)}</h3><p>Stimulation at fixed firing angles "
+    return (f"<h3>{html.escape(_fatigue_heading(session))}</h3><p>Stimulation at fixed firing angles "
             "(seed 003 §4.4.3); `decline_pct` is 100 − the last trial's power as % of the "
             "first.</p>" + report.figure(fig, "cycling-fatigue", caption)
             + report.table(summary, name="cycling_fatigue"))

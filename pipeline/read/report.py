@@ -24,15 +24,16 @@ def _channel_label(computer: str, channel: str) -> str:
 
 def _session_figure(report: Report, session: str, frame: pd.DataFrame):
     """One panel per channel that varies, each subject's trial in the subject's colour; returns
-    (figure or None, the flat channels' labels)."""
+    (figure or None, the constant channels, the channels without a valid sample)."""
     keys = list(frame[["computer", "channel"]].drop_duplicates().itertuples(index=False,
                                                                           name=None))
-    spans = frame.groupby(["computer", "channel"], sort=False)["value"].agg(
-        lambda v: float(np.nanmax(v) - np.nanmin(v)) if v.notna().any() else 0.0)
-    flat = [k for k in keys if spans[k] == 0.0]
-    drawn = [k for k in keys if k not in flat]
+    values = frame.groupby(["computer", "channel"], sort=False)["value"]
+    low, high = values.min(), values.max()          # NaN: no sample in any trial shown
+    absent = [k for k in keys if np.isnan(low[k])]
+    flat = [k for k in keys if k not in absent and low[k] == high[k]]
+    drawn = [k for k in keys if k not in flat and k not in absent]
     if not drawn:
-        return None, flat
+        return None, flat, absent
     n_cols = 2 if len(drawn) > 3 else 1
     n_rows = -(-len(drawn) // n_cols)
     height = 1.35 * n_rows + 0.9
@@ -63,7 +64,7 @@ def _session_figure(report: Report, session: str, frame: pd.DataFrame):
     handles = [plt.Line2D([], [], color=report.subject_colour(s), lw=1.5) for s in subjects]
     fig.legend(handles, subjects, loc="upper center", ncol=min(len(subjects), 10), fontsize=8,
                frameon=False, bbox_to_anchor=(0.5, 1.0))
-    return fig, flat
+    return fig, flat, absent
 
 
 def signals_section(report: Report) -> str | None:
@@ -77,8 +78,12 @@ def signals_section(report: Report) -> str | None:
              "subject, reduced for display to each interval's minimum and maximum.</p>"]
     for session, frame in previews.groupby("session", sort=False):
         trials = list(frame["trial_id"].unique())
-        fig, flat = _session_figure(report, session, frame)
+        fig, flat, absent = _session_figure(report, session, frame)
         parts.append(f"<h3>Raw signals: {html.escape(session)}</h3>")
+        if absent:
+            names = ", ".join(_channel_label(c, ch) for c, ch in absent)
+            parts.append(f"<p>No valid sample in any trial shown, not drawn: "
+                         f"{html.escape(names)}.</p>")
         if flat:
             names = ", ".join(_channel_label(c, ch) for c, ch in flat)
             values = frame[pd.MultiIndex.from_frame(frame[["computer", "channel"]]).isin(flat)]

@@ -39,9 +39,10 @@ def key_results_section(report: Report) -> str | None:
     if not items:
         return None
     rows = "".join(f"<li><b>{html.escape(k.analysis)}</b>: {k.finding} "
-                   f"<a href='#{slug(k.heading)}'>details</a></li>" for k in items)
-    return ("<h2>Key results</h2><p class='note'>The headline of each analysis; every number "
-            f"is from the tables under processed/, explained in its section.</p><ul "
+                   f"<a class='details' href='#{slug(k.heading)}'>details</a></li>"
+                   for k in items)
+    return ("<h2>Key results</h2><p class='note'>The headline of each analysis, computed from "
+            f"the tables under processed/ and explained in its section.</p><ul "
             f"class='key-results'>{rows}</ul>")
 
 
@@ -65,8 +66,10 @@ def _qa_group(report: Report, status: str, stage: str, check: str, rows: pd.Data
     head = (f"<summary><span class='badge {status}'>{status}</span> {html.escape(stage)} · "
             f"<code>{html.escape(check)}</code>: {len(rows)} {label}</summary>")
     if status == "pass":
-        body = ("<p class='note'>Every row of this check passed; the rows are in the qa "
-                f"table (<a href='{report.csv_href}/qa.csv'>qa.csv</a>).</p>")
+        where = rows["trial_id"].fillna("").astype(str)
+        names = ", ".join(html.escape(t) if t else "the study" for t in where)
+        body = (f"<p class='trials'>{names}</p><p class='note'>Values and limits: the qa table "
+                f"(<a href='{report.csv_href}/qa.csv'>qa.csv</a>).</p>")
     else:
         shown = rows[["trial_id", "subject", "session", "value", "limit", "message"]]
         body = report.table(shown, name="qa")
@@ -135,9 +138,14 @@ def provenance_section(report: Report) -> str | None:
     body += (f"<h3>Settings that differ from nmes's defaults ({len(changed)} of "
              f"{len(settings)})</h3>" + (report.table(changed) if len(changed) else
                                           "<p>None: every setting is nmes's default.</p>"))
+    every = settings[["key", "value", "default", "changed"]].astype(
+        {"value": str, "default": str})
+    body += (f"<h3>Every setting in force ({len(settings)})</h3>"
+             + report.table(every, max_rows=len(every)))
+    shown = inputs[["file", "bytes", "sha256"]] if len(inputs) else inputs
     body += (f"<h3>Inputs</h3><p>{len(inputs)} files, {size}: study.toml, "
-             "subjects.csv, trials.csv and every recording and calibration table they name "
-             "(sizes and SHA-256 in provenance.json).</p>")
+             "subjects.csv, trials.csv and every recording and calibration table they name.</p>"
+             + report.table(shown, max_rows=max(len(shown), 1)))
     return body
 
 
@@ -171,13 +179,15 @@ _SKIP = {"code", "a", "script", "style", "title"}
 
 
 def _prose(body: str) -> str:
-    """Backticked text as code and seed citations as links, in text outside tags, code and
-    links."""
-    out, skipping = [], []
+    """Backticked text as code and citations as links (seeds everywhere, methods outside
+    tables), in text outside tags, code and links."""
+    out, skipping, tables = [], [], 0
     for piece in _TAG.split(body):
         if piece.startswith("<"):
             name = re.match(r"</?([a-zA-Z0-9]+)", piece)
             tag = name.group(1).lower() if name else ""
+            if tag == "table":
+                tables += -1 if piece.startswith("</") else 1
             if tag in _SKIP and not piece.endswith("/>"):
                 if piece.startswith("</"):
                     if skipping and skipping[-1] == tag:
@@ -189,7 +199,8 @@ def _prose(body: str) -> str:
             out.append(piece)
         else:
             text = re.sub(r"`([^`]+)`", r"<code>\1</code>", piece)
-            out.append(link_citations(text))
+            # in tables only the seeds: a method named in every row is no news
+            out.append(link_citations(text, methods=not tables))
     return "".join(out)
 
 
@@ -205,7 +216,7 @@ def _structure(parts: list[str]) -> tuple[str, str]:
         used[base] = used.get(base, 0) + 1
         anchor = base if used[base] == 1 else f"{base}-{used[base]}"
         if level <= 3:
-            toc.append((level, anchor, re.sub(r"<[^>]+>", "", text)))
+            toc.append((level, anchor, re.sub(r"<[^>]+>|`", "", text)))
         return f"<h{level} id='{anchor}'>{text}</h{level}>"
 
     out = []
@@ -260,7 +271,7 @@ table.data td.num{text-align:right;font-variant-numeric:tabular-nums;white-space
 .table-source,.table-caption{font-size:12px;margin:.6em 0 .1em} .table-source{color:#666}
 figure{margin:1em 0} figure img{max-width:100%;height:auto;display:block}
 figcaption{font-size:13px;max-width:62em;margin-top:.3em}
-.note{color:#666;font-size:12px} .failed{color:#a40000}
+.note{color:#666;font-size:12px} .failed{color:#a40000} p.trials{font-size:12px}
 .badge{display:inline-block;min-width:3em;text-align:center;border-radius:3px;color:#fff;
  font-size:12px;padding:0 .3em} .badge.fail{background:#b00020} .badge.warn{background:#b86e00}
  .badge.pass{background:#2e7d32}
@@ -311,7 +322,12 @@ _LIGHT_SECTIONS = (key_results_section, overview_section, qa_section, provenance
 def _build_section(index: int) -> tuple[str | None, list[FigureFile]]:
     """Section ``index`` of :func:`sections`, with its own figures numbered from 1."""
     report = Report(Tables(_WORKER["processed"]), _WORKER["href"], definition)
-    return sections()[index](report), report.figures
+    section = sections()[index]
+    try:
+        return section(report), report.figures
+    except Exception as exc:        # say where, also from a worker process
+        exc.add_note(f"while building the report section {section.__name__}")
+        raise
 
 
 def _build_sections(processed_dir: Path, href: str, jobs: int
@@ -343,6 +359,13 @@ def _build_sections(processed_dir: Path, href: str, jobs: int
     return parts, figures
 
 
+def _cores() -> int:
+    """The cores this process may use (its affinity, where the system says)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
 def build_report(processed_dir: Path, reports_dir: Path, study_name: str,
                  jobs: int | None = None) -> Path:
     """Write ``reports_dir/index.html`` and ``reports_dir/figures/`` from the tables in
@@ -356,9 +379,12 @@ def build_report(processed_dir: Path, reports_dir: Path, study_name: str,
     check_output_folder(reports_dir, "reports")     # refuse before the work, not after
     href = Path(os.path.relpath(Path(processed_dir).resolve(),
                                 Path(reports_dir).resolve())).as_posix()
-    parts, figures = _build_sections(processed_dir, href, jobs or os.cpu_count() or 1)
+    parts, figures = _build_sections(processed_dir, href, jobs or _cores())
     tail = [figures_section(figures), references_html()]
     main, contents = _structure(parts + [t for t in tail if t])
+    ids = set(re.findall(r"\sid='([^']+)'", main))
+    main = re.sub(r" <a class='details' href='#([^']+)'>details</a>",     # a heading not drawn
+                  lambda m: m.group(0) if m.group(1) in ids else "", main)
     title = f"nmes report: {html.escape(study_name)}"
     page = (f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>"
             f"<meta name='viewport' content='width=device-width, initial-scale=1'>"

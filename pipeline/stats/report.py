@@ -121,7 +121,10 @@ def peak_finding(row: pd.Series) -> str:
         return f"{status}: {message} ({n})" if message else f"{status} ({n})"
     peak, low, high = _shifted_interval(row)
     level = f"{100 * float(row['confidence']):g} % CI"
-    if np.isfinite(low) and np.isfinite(high):
+    if np.isfinite(low) and np.isfinite(high) and high - low >= 360:
+        # wider than a revolution: the data do not locate the peak
+        interval = f"{level} wider than a full revolution ({high - low:.0f}°): not informative"
+    elif np.isfinite(low) and np.isfinite(high):
         interval = f"{level} {_deg(low)} to {_deg(high)}"
     else:
         reason = _text(row["interval_status"])
