@@ -53,14 +53,6 @@ STEP_STYLE = ("-", "--", ":", "-.")
 CONSTANTS = ("strength_n", "vastus_slack_m", "rectus_slack_m", "a_rel", "b_rel_per_s")
 
 
-def _frozen(fig):
-    """The figure with its constrained layout computed once and then fixed, so that the three
-    saves (PNG, SVG, PDF) do not each lay it out again."""
-    fig.draw_without_rendering()
-    fig.set_layout_engine("none")
-    return fig
-
-
 def _subjects(frame: pd.DataFrame) -> list[str]:
     return [str(s) for s in dict.fromkeys(frame["subject"]) if s not in ("all", "pooled", "")]
 
@@ -118,7 +110,7 @@ def _measured_vs_model_fig(curve: pd.DataFrame, x: str, colours: dict[str, str],
         ax.grid(alpha=0.3, lw=0.5)
     axes[0].set_ylabel(ylabel)
     fig.legend(handles=_legend_handles(colours), loc="outside right upper")
-    return _frozen(fig)
+    return fig
 
 
 def _common_line(curve: pd.DataFrame, x: str, y: str) -> pd.Series | None:
@@ -289,7 +281,7 @@ def _curves_fig(curves: pd.DataFrame):
         ax.grid(alpha=0.3, lw=0.5)
     handles = [h for ax in axes for h in ax.get_legend_handles_labels()[0]]
     fig.legend(handles=handles, loc="outside lower center", ncols=2)
-    return _frozen(fig)
+    return fig
 
 
 def _curves_html(report: Report, curves: pd.DataFrame) -> str:
@@ -336,7 +328,7 @@ def _interaction_fig(pred: pd.DataFrame, curves: pd.DataFrame, steps: pd.DataFra
     axes[1].set_xlabel("extension velocity [°/s]")
     axes[1].set_ylabel("torque at 60° / isometric")
     axes[1].set_title("Torque–velocity (cf. seed 000 Fig. 8)")
-    return _frozen(fig)
+    return fig
 
 
 def _interaction_html(report: Report, pred: pd.DataFrame, curves: pd.DataFrame,
@@ -458,7 +450,7 @@ def _cycling_fig(prof: pd.DataFrame, agree: pd.DataFrame, picks: dict[str, list[
                Line2D([], [], color="k", lw=1, ls="--", label="model, literature constants"),
                Line2D([], [], color="k", lw=1, ls="-", label="model, fitted constants")]
     fig.legend(handles=handles, loc="outside lower center", ncols=3)
-    return _frozen(fig)
+    return fig
 
 
 def _agreement_by(agree: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
