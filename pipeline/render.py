@@ -122,8 +122,8 @@ def _decimals(name: str) -> int | None:
         return 3
     if name in ("F", "t", "cohen_d") or name.startswith("t_"):
         return 2
-    if name.startswith(("sync_", "c1_")) and name.endswith("_ms"):
-        return 2                                    # sub-sample: interpolated crossings
+    if name.startswith(("sync_", "c1_", "drift_")) and name.endswith("_ms"):
+        return 2                    # sub-sample: interpolated crossings, offsets about a line
     for suffix, places in (("_nm_per_s", 1), ("_per_s", 3), ("_ms", 0), ("_deg", 1), ("_dps", 1), ("_pct", 1), ("_percent", 1),
                            ("_s", 3), ("_hz", 1), ("_mm", 1), ("_m", 4), ("_ma", 1),
                            ("_nm", 2), ("_w", 1), ("_n", 1), ("_v", 3)):

@@ -50,6 +50,7 @@ def test_numbers_are_rounded_to_their_precision_and_missing_is_blank():
     # 1 kHz sampling: integer ms; angles to 0.1°; p APA; r to 2 decimals; missing blank
     assert format_values(pd.Series([38.83, np.nan]), "rise_delay_ms") == ["39", ""]
     assert format_values(pd.Series([187.26]), "peak_deg") == ["187.3"]
+    assert format_values(pd.Series([0.163]), "drift_rms_ms") == ["0.16"]   # sub-millisecond
     assert format_values(pd.Series([0.0362]), "p_holm") == [".036"]
     assert format_values(pd.Series([0.9123]), "pearson_r") == ["0.91"]
     assert format_values(pd.Series([-2.5]), "net_torque_nm") == ["−2.50"]

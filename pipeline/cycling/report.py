@@ -219,9 +219,6 @@ def _session_clocks(report: Report, sessions: pd.DataFrame | None) -> str:
                            "drift_ppm", "drift_se_ppm", "drift_trials", "drift_rms_ms",
                            "offset_at_ref_s") if c in sessions.columns]
     shown = sessions[columns].copy()
-    if "drift_rms_ms" in shown:  # sub-millisecond: the 0-decimal "_ms" rounding would show 0
-        shown["drift_rms_ms"] = [f"{v:.2f}" if np.isfinite(v) else ""
-                                 for v in shown["drift_rms_ms"].astype(float)]
     labels = {"n_trials": "trials", "n_synchronised": "synchronised",
               "n_resolved_stimulation": "resolved by stimulation",
               "n_resolved_session": "resolved by session",

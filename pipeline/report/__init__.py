@@ -282,7 +282,7 @@ details.qa-group{margin:.2em 0 .2em 1em} ul.key-results li{margin:.3em 0}
  .table-scroll{overflow:visible;max-height:none;border:0}
  table.data{width:100%;font-size:6.5pt}
  table.data td,table.data th{overflow-wrap:anywhere;white-space:normal;position:static}
- h2,h3,h4,summary,.table-caption,.table-source{break-after:avoid}
+ h2,h3,h4,summary,.table-caption,p:has(+ figure),p:has(+ .table-scroll){break-after:avoid}
  figure,tr,li{break-inside:avoid} figure img{max-width:100%}
  section{border:0} a{color:inherit}
 }

@@ -58,6 +58,12 @@ def _text(value) -> str:
     return "" if value is None or (not isinstance(value, str) and pd.isna(value)) else str(value)
 
 
+def _compact(frame: pd.DataFrame, shown: list[str]) -> pd.DataFrame:
+    """The ``shown`` columns of a test table, the reason of a not-estimable row in its
+    ``report`` (:func:`_with_reasons`)."""
+    return _cols(_with_reasons(_cols(frame, [*shown, "reason"])), shown)
+
+
 def _with_reasons(frame: pd.DataFrame) -> pd.DataFrame:
     """``report`` filled with "status: reason" where a row has none (not estimable)."""
     out = frame.copy()
@@ -314,9 +320,7 @@ def stats_section(report: Report) -> str | None:
              "in APA form; every number (F, df, ε, p, effect sizes) is in the linked CSV.</p>"]
     if len(anova):
         parts.append(f"<h3>{html.escape(ANOVA_HEADING)}</h3>"
-                     + report.table(_with_reasons(_cols(anova, ANOVA_SHOWN + ["reason"]))
-                                    [[c for c in ANOVA_SHOWN if c in anova.columns]],
-                                    name="stats_anova", labels={"n_units": "n subjects"}))
+                     + report.table(_compact(anova, ANOVA_SHOWN), name="stats_anova", labels={"n_units": "n subjects"}))
         exc = report.get("stats_exclusions")
         if exc is not None and len(exc):
             parts.append("<h4>Subjects excluded listwise</h4><p>A subject without a value at "
@@ -329,20 +333,16 @@ def stats_section(report: Report) -> str | None:
         parts.append("<h3>Planned contrasts</h3><p>Paired t-tests of each level against its "
                      "reference (simple: each against the first; repeated: each against the "
                      "previous), Holm-adjusted within each analysis.</p>"
-                     + report.table(_with_reasons(_cols(con, CONTRAST_SHOWN + ["reason"]))
-                                    [[c for c in CONTRAST_SHOWN if c in con.columns]],
-                                    name="stats_contrasts", labels={"n_units": "n subjects"}))
+                     + report.table(_compact(con, CONTRAST_SHOWN), name="stats_contrasts", labels={"n_units": "n subjects"}))
     reg = report.get("stats_regression")
     if reg is not None and len(reg):
-        shown = _with_reasons(_cols(reg, REGRESSION_SHOWN + ["reason"]))
         parts.append("<h3>Forward stepwise regressions (Table 4.3.6.2 parameters)</h3><p>Form "
                      "<em>subject</em>: one observation per trial, standard errors cluster-robust "
                      "by subject, t with subjects − 1 degrees of freedom. Form <em>thesis</em>: "
                      "the thesis's trial-level OLS, shown for comparison; its p treats trials as "
                      "independent and is optimistic. n is subjects (form subject) or trials "
                      "(form thesis).</p>"
-                     + report.table(shown[[c for c in REGRESSION_SHOWN if c in shown.columns]],
-                                    name="stats_regression", labels={"n_units": "n"}))
+                     + report.table(_compact(reg, REGRESSION_SHOWN), name="stats_regression", labels={"n_units": "n"}))
         steps = report.get("stats_regression_steps")
         if steps is not None and len(steps):
             parts.append("<h4>Steps</h4><p>Predictors tried in descending order of |r| with "
@@ -364,10 +364,8 @@ def stats_section(report: Report) -> str | None:
         if tests is not None and len(tests):
             parts.append("<h4>Model variants compared over subjects</h4><p>Paired t-tests on "
                          "each subject's mean squared difference [N·m²].</p>"
-                         + report.table(_with_reasons(
-                             _cols(tests, AGREEMENT_TEST_SHOWN + ["reason"]))
-                             [[c for c in AGREEMENT_TEST_SHOWN if c in tests.columns]],
-                             name="stats_agreement_tests", labels={"n_units": "n subjects"}))
+                         + report.table(_compact(tests, AGREEMENT_TEST_SHOWN),
+                                        name="stats_agreement_tests", labels={"n_units": "n subjects"}))
     else:
         parts.append("<p class='note'>Model agreement: no modelled crank-torque profiles "
                      "(see the qa table).</p>")
