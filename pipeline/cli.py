@@ -23,8 +23,10 @@ import pandas as pd
 
 from . import read
 from .biodex.report import plot_trace
+from .cache import CACHE_FOLDER, Cache
 from .biodex.stage import inspect_trial
 from .cycling.commands import inspect as inspect_cycling, trial_figure_options
+from .execute import make_executor
 from .report import build_report
 from .runner import Context, output_folders, run_stages
 from .simulate import simulate_study
@@ -82,21 +84,47 @@ def main():
               default=Path("reports"), show_default=True,
               help="Folder for reports (a subfolder per study).")
 @click.option("--quiet", is_flag=True, help="No progress bar and no summary.")
-def run(study_dir: Path, processed_root: Path, reports_root: Path, quiet: bool):
+@click.option("--jobs", "-j", type=click.IntRange(min=1), default=None,
+              help="Worker processes on this machine [default: every core]; 1 runs serially. "
+                   "The outputs are the same bytes for any number.")
+@click.option("--executor", type=click.Choice(["local", "dask"]), default="local",
+              show_default=True, help="Where the units of work run: this machine's processes, "
+                                      "or a Dask cluster (--scheduler; the [dask] extra).")
+@click.option("--scheduler", metavar="ADDRESS", default=None,
+              help="The Dask scheduler's address for --executor dask (tcp://host:8786).")
+@click.option("--cache", "cache_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=None, envvar="NMES_CACHE", show_envvar=True,
+              help="The incremental cache's folder [default: <processed root>/.nmes-cache].")
+@click.option("--no-cache", is_flag=True,
+              help="Compute everything again (the results are still stored for the next run).")
+def run(study_dir: Path, processed_root: Path, reports_root: Path, quiet: bool, jobs: int | None,
+        executor: str, scheduler: str | None, cache_dir: Path | None, no_cache: bool):
     """Process STUDY_DIR (default raw/example) into processed/<study>/ and reports/<study>/."""
+    if executor == "dask" and scheduler is None:
+        raise click.UsageError("--executor dask needs --scheduler ADDRESS")
+    if scheduler is not None and executor != "dask":
+        raise click.UsageError("--scheduler is for --executor dask")
     study = load_usable_study(study_dir)
     # both folders checked before anything runs: a refusal leaves everything as it was
     _, reports_dir = output_folders(study, processed_root, reports_root)
-    ctx, out_dir = run_stages(study, all_stages(), processed_root, progress=not quiet)
-    ctx.print_repeats()
-    started = time.perf_counter()
-    report = build_report(out_dir, reports_dir, study.name)
-    ctx.timings_s["report"] = time.perf_counter() - started
+    cache = Cache(cache_dir or Path(processed_root) / CACHE_FOLDER, enabled=not no_cache)
+    with make_executor(jobs, "dask" if executor == "dask" else "pool", scheduler) as pool:
+        ctx, out_dir = run_stages(study, all_stages(), processed_root, progress=not quiet,
+                                  executor=pool, cache=cache)
+        ctx.print_repeats()
+        started = time.perf_counter()
+        report = build_report(out_dir, reports_dir, study.name, jobs=jobs, cache=cache)
+        ctx.timings_s["report"] = time.perf_counter() - started
     with output_errors(reports_dir):    # how this run was made: outside the reproducible outputs
         command = ["nmes", "run", str(study_dir), "--processed", str(processed_root),
-                   "--reports", str(reports_root), *(["--quiet"] if quiet else [])]
+                   "--reports", str(reports_root), *(["--quiet"] if quiet else []),
+                   *(["--jobs", str(jobs)] if jobs else []),
+                   *(["--executor", executor, "--scheduler", scheduler]
+                     if executor == "dask" else []),
+                   *(["--cache", str(cache_dir)] if cache_dir else []),
+                   *(["--no-cache"] if no_cache else [])]
         write_json(reports_dir / "run.json",
-                   run_record(command, study, out_dir, reports_dir, ctx.timings_s))
+                   run_record(command, study, out_dir, reports_dir, ctx.timings_s, cache.stats))
     if not quiet:
         n = len(study.trials)
         status = ctx.tables["qa"]["status"].value_counts()

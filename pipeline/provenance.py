@@ -110,9 +110,15 @@ def provenance(study: Study) -> dict:
 
 
 def run_record(command: list[str], study: Study, processed: Path, reports: Path,
-               timings_s: dict[str, float]) -> dict:
+               timings_s: dict[str, float], cache_stats=None) -> dict:
     """What ``run.json`` holds: how this run was made (not part of the reproducible outputs):
-    the command, with every option spelled out, the folders, and each stage's seconds."""
-    return {"command": command, "cwd": str(Path.cwd()), "study_dir": str(Path(study.root).resolve()),
-            "processed": str(Path(processed).resolve()), "reports": str(Path(reports).resolve()),
-            "stage_seconds": {k: round(v, 3) for k, v in timings_s.items()}}
+    the command, with every option spelled out, the folders, each stage's seconds and what the
+    cache gave (hits and misses by kind of unit: ``unit``, ``stage``, ``section``)."""
+    record = {"command": command, "cwd": str(Path.cwd()),
+              "study_dir": str(Path(study.root).resolve()),
+              "processed": str(Path(processed).resolve()), "reports": str(Path(reports).resolve()),
+              "stage_seconds": {k: round(v, 3) for k, v in timings_s.items()}}
+    if cache_stats is not None:
+        record["cache"] = {"hits": dict(sorted(cache_stats.hits.items())),
+                           "misses": dict(sorted(cache_stats.misses.items()))}
+    return record

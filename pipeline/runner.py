@@ -10,6 +10,7 @@ concatenates them all into ``processed/<study>/qa``.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import sys
 import tempfile
@@ -17,7 +18,7 @@ import time
 import traceback
 from collections import OrderedDict
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import click
@@ -25,16 +26,18 @@ import numpy as np
 import pandas as pd
 
 from . import io as rawio
-from .provenance import provenance
+from .cache import Cache, file_hash, frame_hash, key_of
+from .execute import Crashed, Executor, Progress, SerialExecutor
+from .provenance import input_files, provenance
 from .qa import check, qa_rows, where_study
 from .registry import Stage
-from .study import Study
+from .study import SECTIONS, Study
 from .tables import (UserError, current_umask, check_output_folder, claim_output_folder,
                      is_nmes_file, output_errors, read_table, write_json, write_marker,
                      write_table)
 
-__all__ = ["Context", "RunResult", "carry_trial_columns", "output_folders", "rewrite_stage_tables",
-           "run_stages"]
+__all__ = ["Context", "RunResult", "Unit", "carry_trial_columns", "output_folders",
+           "rewrite_stage_tables", "run_stages"]
 
 
 def rewrite_stage_tables(processed: Path, stage: str, tables: dict[str, pd.DataFrame]) -> None:
@@ -62,6 +65,7 @@ def rewrite_stage_tables(processed: Path, stage: str, tables: dict[str, pd.DataF
 
 
 INTERNAL_TRIAL_COLUMNS = ("path", "path_c1", "path_calibration", "valid")
+PATH_COLUMNS = ("path", "path_c1", "path_calibration")
 
 
 def carry_trial_columns(table: pd.DataFrame, trials: pd.DataFrame) -> pd.DataFrame:
@@ -76,9 +80,88 @@ def carry_trial_columns(table: pd.DataFrame, trials: pd.DataFrame) -> pd.DataFra
     return table.merge(source, on="trial_id", how="left")
 
 
+@dataclass(frozen=True)
+class Unit:
+    """One unit of a stage's work (:meth:`Context.map`): what the function is given, what its
+    result depends on besides the stage's declared settings (the cache key's parts: the trials'
+    rows and their files' hashes, :meth:`Context.rows_key`) and the trials it covers."""
+
+    payload: object
+    key: object
+    trial_ids: tuple[str, ...] = ()
+
+
+class DeclaredSettings:
+    """A study's settings, of which a stage may read only the sections it declares
+    (:attr:`Stage.settings <pipeline.registry.Stage.settings>`) and ``[study]``: the cache keys a
+    stage's results by those, so reading another is a bug, raised as one."""
+
+    def __init__(self, settings, sections: tuple[str, ...], stage: str):
+        self._settings, self._sections, self._stage = settings, tuple(sections), stage
+
+    def __getattr__(self, name):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        if name in SECTIONS and name != "study" and name not in self._sections:
+            raise RuntimeError(f"stage {self._stage} reads settings [{name}], which it does not "
+                               "declare (Stage.settings); the cache would not see it change")
+        return getattr(self._settings, name)
+
+    def __reduce__(self):
+        return DeclaredSettings, (self._settings, self._sections, self._stage)
+
+    def as_dict(self) -> dict:
+        """The declared sections (and ``[study]``) as plain values: a cache key's part."""
+        full = self._settings.as_dict()
+        return {k: full[k] for k in ("study", *self._sections)}
+
+
+class DeclaredTables(dict):
+    """The tables so far, of which a stage may read only those it ``requires`` or reads when
+    present (``optional``): its cache key holds their hashes."""
+
+    def __init__(self, tables: dict, allowed, stage: str):
+        super().__init__(tables)
+        self._allowed, self._stage = frozenset(allowed), stage
+
+    def _check(self, name):
+        if name not in self._allowed:
+            raise RuntimeError(f"stage {self._stage} reads table {name}, which it does not "
+                               "declare (Stage.requires or Stage.optional)")
+
+    def __getitem__(self, name):
+        self._check(name)
+        return super().__getitem__(name)
+
+    def get(self, name, default=None):
+        self._check(name)
+        return super().get(name, default)
+
+    def __contains__(self, name):
+        self._check(name)
+        return super().__contains__(name)
+
+
+def _run_unit(study: Study, item):
+    """One unit in a worker (or here): ``fn(ctx, payload)`` with a context of its own, and the
+    failures it reported, for the parent to replay in unit order."""
+    fn, payload = item
+    ctx = Context(study=study, echo=False)
+    result = fn(ctx, payload)
+    return result, list(ctx.failed_trials.items())
+
+
+def _call_item(_study, item):
+    fn, arg = item
+    return fn(arg)
+
+
 @dataclass
 class Context:
-    """What a stage sees: the study, the tables so far, and loaders for its recordings."""
+    """What a stage sees: the study, the tables so far, and loaders for its recordings.
+
+    ``executor`` runs the stage's units (:meth:`map`) and ``cache`` keeps their results
+    (:mod:`pipeline.cache`); the runner sets ``stage`` to the stage running."""
 
     study: Study
     tables: dict[str, pd.DataFrame] = field(default_factory=dict)
@@ -90,6 +173,104 @@ class Context:
     _repeats: dict[str, int] = field(default_factory=dict)
     cache_size: int = 8
     timings_s: dict[str, float] = field(default_factory=dict)   # for run.json, never the tables
+    executor: Executor = field(default_factory=SerialExecutor)
+    cache: Cache | None = None
+    stage: Stage | None = None
+    unit_qa: list[dict] = field(default_factory=list)
+    echo: bool = True           # failures on stderr (a unit's context records them quietly)
+    _file_hashes: dict[Path, str] = field(default_factory=dict)
+
+    def file_hash(self, path: Path) -> str:
+        """SHA-256 of a raw file, computed once per run."""
+        path = Path(path)
+        if path not in self._file_hashes:
+            try:
+                self._file_hashes[path] = file_hash(path)
+            except OSError as exc:          # the reader will say what is wrong with it
+                self._file_hashes[path] = f"unreadable: {exc.strerror}"
+        return self._file_hashes[path]
+
+    def rows_key(self, rows: pd.DataFrame) -> list:
+        """The part of a unit's cache key that its trials give: each row's trials.csv values,
+        its problems, its subject's subjects.csv row, and the SHA-256 of each file it names."""
+        subjects = self.study.subjects
+        key = []
+        for _, row in rows.iterrows():
+            entry = {c: row[c] for c in rows.columns if c not in PATH_COLUMNS}
+            entry["files"] = {c: self.file_hash(row[c]) for c in PATH_COLUMNS
+                              if c in rows.columns and not pd.isna(row[c])}
+            entry["problems"] = [str(p) for p in self.study.trial_problems(row["trial_id"])]
+            if "subject" in subjects.columns:
+                own = subjects[subjects["subject"] == row.get("subject")]
+                entry["subject_row"] = own.to_dict("records")
+            key.append(entry)
+        return key
+
+    def unit(self, rows: pd.DataFrame, payload=None) -> Unit:
+        """A unit over ``rows`` (trials of one session or subject): ``payload`` defaults to
+        the rows themselves."""
+        return Unit(rows if payload is None else payload, self.rows_key(rows),
+                    tuple(rows["trial_id"]))
+
+    def map(self, fn, units: list[Unit], label: str) -> list:
+        """``fn(ctx, unit.payload)`` for every unit, on the executor, each result taken from the
+        cache when its key is there; results in the units' order. ``fn`` must be a module-level
+        function; in a worker it gets a context of its own, and the failures it reports there
+        are reported here, in unit order, as if it had run here.
+
+        A unit whose worker died twice gives ``None``: each of its trials fails with that
+        message, and a ``qa`` row says so."""
+        stage = self.stage.name if self.stage is not None else ""
+        kind = f"{fn.__module__}.{fn.__qualname__}"
+        settings = self.study.settings
+        declared = settings.as_dict() if isinstance(settings, DeclaredSettings) else {}
+        keys = [key_of(kind=kind, stage=stage, settings=declared, root=str(self.study.root),
+                       unit=u.key) for u in units] if self.cache is not None else [None] * len(units)
+        outcomes: list = [None] * len(units)
+        todo = []
+        for i, key in enumerate(keys):
+            hit = self.cache.get(key, "unit") if key is not None else None
+            if hit is None:
+                todo.append(i)
+            else:
+                outcomes[i] = hit
+        weights = [max(1, len(u.trial_ids)) for u in units]
+        progress = Progress(label, sum(weights), enabled=self.progress)
+        progress.advance(sum(weights[i] for i in range(len(units)) if i not in set(todo)))
+        computed = self.executor.map(_run_unit, self.study, [(fn, units[i].payload) for i in todo],
+                                     [weights[i] for i in todo], progress)
+        progress.close()
+        for i, out in zip(todo, computed):
+            if isinstance(out, Crashed):
+                outcomes[i] = Crashed(out.message)
+                continue
+            if keys[i] is not None:
+                self.cache.put(keys[i], out)
+            outcomes[i] = out
+        results = []
+        for unit, out in zip(units, outcomes):
+            if isinstance(out, Crashed):
+                message = f"not processed: {out.message}"
+                for trial_id in unit.trial_ids:
+                    self.report_failure(trial_id, message)
+                self.unit_qa.append(check({"trial_id": ", ".join(unit.trial_ids), "stage": stage},
+                                          "worker", "fail", message=message))
+                results.append(None)
+                continue
+            result, failures = out
+            for trial_id, message in failures:
+                self.report_failure(trial_id, message)
+            results.append(result)
+        return results
+
+    def map_items(self, fn, items: list) -> list:
+        """``fn(item)`` for each item on the executor, in order; no cache (the stage's own
+        result is cached as a whole)."""
+        out = self.executor.map(_call_item, None, [(fn, item) for item in items])
+        crashed = [o for o in out if isinstance(o, Crashed)]
+        if crashed:
+            raise RuntimeError(f"a worker process died twice: {crashed[0].message}")
+        return out
 
     def report_failure(self, trial_id: str, message: str) -> None:
         """One clear line on stderr and a record for the exit status. The same message for
@@ -101,7 +282,8 @@ class Context:
                 self._repeats[message] += 1
             else:
                 self._repeats[message] = 0
-                print(f"nmes: {trial_id}: {message}", file=sys.stderr)
+                if self.echo:
+                    print(f"nmes: {trial_id}: {message}", file=sys.stderr)
 
     def print_repeats(self) -> None:
         """One line per failure message that more trials than the first one shared."""
@@ -186,7 +368,8 @@ def output_folders(study: Study, processed_root: Path, reports_root: Path) -> tu
 
 
 def run_stages(study: Study, stages: Sequence[Stage], processed_root: Path,
-               progress: bool = False) -> tuple[Context, Path]:
+               progress: bool = False, executor: Executor | None = None,
+               cache: Cache | None = None) -> tuple[Context, Path]:
     """Run ``stages`` in order and write their tables to ``processed_root/<study>/``.
 
     Everything is written into a fresh temporary folder beside the target, which replaces the
@@ -198,6 +381,9 @@ def run_stages(study: Study, stages: Sequence[Stage], processed_root: Path,
     The target must be absent or a folder nmes owns (docs/output-layout.md); otherwise, and when
     the outputs cannot be written (permission denied, a root that is a file, a full disk), this
     raises :class:`~pipeline.tables.UserError` and leaves the target as it was.
+
+    ``executor`` runs the stages' units (default: here, one after another); ``cache`` keeps each
+    unit's and each stage's results (default: none). Neither changes a byte of the outputs.
     """
     if Path(study.name).name != study.name or study.name in ("", ".", ".."):
         # load_study refuses such names (a Problem on study.name); a Study built otherwise is a bug
@@ -210,7 +396,7 @@ def run_stages(study: Study, stages: Sequence[Stage], processed_root: Path,
         try:
             os.chmod(work, 0o777 & ~current_umask())
             write_marker(work, "processed")
-            ctx = _run_into(study, stages, work, progress)
+            ctx = _run_into(study, stages, work, progress, executor or SerialExecutor(), cache)
             _replace_folder(work, final)
         except BaseException:
             shutil.rmtree(work, ignore_errors=True)   # made by mkdtemp above: all of it is ours
@@ -218,8 +404,65 @@ def run_stages(study: Study, stages: Sequence[Stage], processed_root: Path,
     return ctx, final
 
 
-def _run_into(study: Study, stages: Sequence[Stage], out_dir: Path, progress: bool) -> Context:
-    ctx = Context(study=study, progress=progress)
+def _where(exc: BaseException) -> str:
+    """``file.py:line`` where ``exc`` was raised, also in a worker process (whose traceback
+    comes as the text of its ``__cause__``)."""
+    remote = re.findall(r'File "([^"]+)", line (\d+)', str(exc.__cause__ or ""))
+    if remote:
+        filename, line = remote[-1]
+        return f"{Path(filename).name}:{line}"
+    where = traceback.extract_tb(exc.__traceback__)[-1]
+    return f"{Path(where.filename).name}:{where.lineno}"
+
+
+def _inputs_key(ctx: Context) -> list:
+    """Every input file of the study (relative name and SHA-256): the part of a stage's cache
+    key that stands for the raw data it may read."""
+    root = Path(ctx.study.root).resolve()
+    return [[p.relative_to(root).as_posix() if p.is_relative_to(root) else str(p),
+             ctx.file_hash(p)] for p in input_files(ctx.study)]
+
+
+def _run_stage(ctx: Context, stage: Stage, inputs_key: list) -> dict[str, pd.DataFrame]:
+    """One stage, or its stored result: keyed by the study's input files, the tables it
+    declares, the settings it declares, the trials failed so far and the code. Its failures and
+    worker rows are replayed from the store as if it had run."""
+    study = ctx.study
+    ctx.stage = stage
+    ctx.study = replace(study, settings=DeclaredSettings(study.settings, stage.settings,
+                                                         stage.name))
+    tables = ctx.tables
+    readable = (*stage.requires, *stage.optional)
+    ctx.tables = DeclaredTables(tables, readable, stage.name)
+    key = None
+    try:
+        if ctx.cache is not None:
+            key = key_of(kind="stage", stage=stage.name, settings=ctx.study.settings.as_dict(),
+                         fn=f"{stage.run.__module__}.{getattr(stage.run, '__qualname__', '')}",
+                         root=str(study.root), inputs=inputs_key,
+                         tables={n: frame_hash(tables.get(n)) for n in readable},
+                         failed=sorted(ctx.failed_trials))
+            hit = ctx.cache.get(key, "stage")
+            if hit is not None:
+                produced, failures, unit_qa = hit
+                for trial_id, message in failures:
+                    ctx.report_failure(trial_id, message)
+                ctx.unit_qa += unit_qa
+                return produced
+        before = set(ctx.failed_trials)
+        qa_before = len(ctx.unit_qa)
+        produced = stage.run(ctx)
+        if key is not None:
+            failures = [(t, m) for t, m in ctx.failed_trials.items() if t not in before]
+            ctx.cache.put(key, (produced, failures, ctx.unit_qa[qa_before:]))
+        return produced
+    finally:
+        ctx.study, ctx.tables, ctx.stage = study, tables, None
+
+
+def _run_into(study: Study, stages: Sequence[Stage], out_dir: Path, progress: bool,
+              executor: Executor, cache: Cache | None) -> Context:
+    ctx = Context(study=study, progress=progress, executor=executor, cache=cache)
     qa_parts = []
     for problem in study.problems:
         if problem.trial_id is not None:
@@ -228,6 +471,7 @@ def _run_into(study: Study, stages: Sequence[Stage], out_dir: Path, progress: bo
             print(f"nmes: {study.root}/{problem}", file=sys.stderr)
             qa_parts.append(qa_rows([check(where_study("study"), "study_warning", "warn",
                                            message=str(problem))]))
+    inputs_key = _inputs_key(ctx) if cache is not None else []
     for stage in stages:
         missing = [t for t in stage.requires if t not in ctx.tables]
         if missing:
@@ -238,11 +482,10 @@ def _run_into(study: Study, stages: Sequence[Stage], out_dir: Path, progress: bo
             continue
         started = time.perf_counter()
         try:
-            produced = stage.run(ctx)
+            produced = dict(_run_stage(ctx, stage, inputs_key))
         except Exception as exc:  # noqa: BLE001 - one stage's bug must not lose the others' work
-            where = traceback.extract_tb(exc.__traceback__)[-1]
             message = (f"stage {stage.name} failed with {type(exc).__name__}: {exc} "
-                       f"({Path(where.filename).name}:{where.lineno}); this is a bug in nmes, "
+                       f"({_where(exc)}); this is a bug in nmes, "
                        "please report it with the study's files")
             ctx.stage_errors[stage.name] = message
             print(f"nmes: {message}", file=sys.stderr)
@@ -256,6 +499,9 @@ def _run_into(study: Study, stages: Sequence[Stage], out_dir: Path, progress: bo
             raise RuntimeError(f"stage {stage.name} returned undeclared table(s) {unexpected}")
         if "qa" in produced:
             qa_parts.append(produced.pop("qa"))
+        if ctx.unit_qa:
+            qa_parts.append(qa_rows(ctx.unit_qa))
+            ctx.unit_qa = []
         for name, frame in produced.items():
             ctx.tables[name] = frame
             write_table(out_dir, name, frame)
@@ -269,6 +515,8 @@ def _run_into(study: Study, stages: Sequence[Stage], out_dir: Path, progress: bo
     for stage in stages:
         if stage.finish is not None and stage.name not in ctx.stage_errors:
             stage.finish(ctx, out_dir)
+    if cache is not None:
+        cache.evict()
     return ctx
 
 

@@ -89,6 +89,13 @@ def write_tiny_study(root: Path) -> Path:
     return root
 
 
+@pytest.fixture(autouse=True)
+def _cache_outside(tmp_path_factory, monkeypatch):
+    """Each test's ``nmes run`` caches in a folder of its own, outside the folders it inspects
+    (tests of the cache pass ``--cache`` or unset ``NMES_CACHE``)."""
+    monkeypatch.setenv("NMES_CACHE", str(tmp_path_factory.mktemp("cache")))
+
+
 @pytest.fixture
 def tiny_study(tmp_path) -> Path:
     return write_tiny_study(tmp_path / "tiny")

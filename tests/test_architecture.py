@@ -130,9 +130,11 @@ def test_declared_inputs_match_the_tables_the_code_reads():
 
 # --- layers -------------------------------------------------------------------------------------
 
-#: Function-level imports allowed: heavy dependencies only some commands need (pyproject's
-#: import-linter comment). None today.
-LAZY_IMPORTS_ALLOWED: set[tuple[str, str]] = set()
+#: Function-level imports allowed: heavy third-party libraries, imported where they are used so
+#: that ``nmes`` starts fast (issue 13; docs/performance.md). Never nmes's own modules: a lazy
+#: import of a sibling would hide a layer violation from import-linter.
+LAZY_IMPORTS_ALLOWED = ("scipy", "statsmodels", "pingouin", "matplotlib", "distributed", "dask",
+                        "PIL")
 
 
 def test_every_stage_package_is_in_the_layers_contract():
@@ -156,7 +158,8 @@ def test_no_import_inside_a_function():
                         module = node.module if isinstance(node, ast.ImportFrom) else \
                             node.names[0].name
                         found.add((path.relative_to(PIPELINE).as_posix(), module or "."))
-    assert found - LAZY_IMPORTS_ALLOWED == set()
+    assert {(path, module) for path, module in found
+            if module.split(".")[0] not in LAZY_IMPORTS_ALLOWED} == set()
 
 
 def test_only_validation_and_the_simulator_know_truth():

@@ -326,7 +326,8 @@ def test_file_saved_into_the_folder_during_a_run_is_not_lost(tiny_study, tmp_pat
         return produced
 
     monkeypatch.setattr("pipeline.cli.all_stages", lambda: [registry.Stage(
-        "read", read_then_user_saves_a_file, provides=read.STAGE.provides)])
+        "read", read_then_user_saves_a_file, provides=read.STAGE.provides,
+        settings=read.STAGE.settings)])
     result = run_cli(["run", tiny_study, "--quiet"], cwd=tmp_path)
     assert_one_line_error(result, "draft.docx")
     assert tree_digest(folder) == {**before, "draft.docx": hashlib.sha256(FOREIGN).hexdigest()}

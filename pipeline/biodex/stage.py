@@ -35,7 +35,7 @@ from .isokinetic import (WeightFit, extension_velocity_dps, fit_weight, movement
 from .isometric import TIMING_COLUMNS, timing_parameters
 
 __all__ = ["SPIKE_GUARD_S", "STAGE_TABLES", "WEIGHT_FIT_VELOCITY_DPS", "PreparedTrial",
-           "analyse_subject", "current_qa", "inspect_trial", "isokinetic_contractions",
+           "analyse_subject", "analyse_subject_trials", "current_qa", "inspect_trial", "isokinetic_contractions",
            "isometric_contractions", "isometric_weights", "passive_reference", "prepare_trial",
            "run", "weight_for"]
 
@@ -308,9 +308,48 @@ def current_qa(trial_rows: pd.DataFrame, limit_pct: float) -> pd.DataFrame:
     return out
 
 
-def run(ctx: Context) -> dict[str, pd.DataFrame]:
+def analyse_subject_trials(ctx: Context, unit: tuple[str, pd.DataFrame]) -> dict:
+    """One subject's Biodex trials read, prepared and analysed: QA rows, contraction, trial,
+    passive and weight rows, and the subject's candidate for the example trace. A unit of
+    :meth:`Context.map <pipeline.runner.Context.map>` (the weight fit and the passive
+    references join a subject's trials)."""
     study = ctx.study
     settings = study.settings.biodex
+    subject, subject_trials = unit
+    qa: list[dict] = []
+    prepared = []
+    for _, row in subject_trials.iterrows():
+        try:
+            prepared.append(prepare_trial(row, ctx.recordings(row)["main"], settings,
+                                          study.settings.filter.mains_hz,
+                                          study.settings.filter.spike_threshold_mad))
+        except RawFormatError as exc:
+            ctx.report_failure(row["trial_id"], str(exc))
+            qa.append(check(where(row, "biodex"), "read", "fail", message=str(exc)))
+    for p in prepared:
+        qa += p.qa
+    rows, passive_ref, fit = analyse_subject(prepared, settings, qa)
+    passive_rows = [{"subject": subject, "velocity_dps": velocity, **ref}
+                    for velocity, ref in sorted(passive_ref.items())]
+    trial_rows, trace = [], None
+    by_trial = pd.DataFrame(rows)
+    for p in prepared:
+        own = by_trial[by_trial["trial_id"] == p.row["trial_id"]] if len(by_trial) else by_trial
+        trial_rows.append(_trial_row(p, own))
+        if p.row["active"] == 0 or not len(p.events):
+            if p.row["active"] == 1:
+                qa.append(check(where(p.row, "biodex"), "stimulation", "fail", message=(
+                    f"no stimulation found (no current above "
+                    f"{settings.current_threshold_ma:g} mA) in an active trial")))
+            continue
+        if trace is None and not p.isokinetic and p.row["session"] == "isometric":
+            trace = _trace(p, own)
+    return {"qa": qa, "contractions": rows, "trial_rows": trial_rows, "passive": passive_rows,
+            "weight": {"subject": subject, **_fit_columns(fit)}, "trace": trace}
+
+
+def run(ctx: Context) -> dict[str, pd.DataFrame]:
+    study = ctx.study
     limit = study.settings.qa.current_deviation_limit_pct
     trials = study.valid_trials
     trials = trials[trials["session"].isin(BIODEX_SESSIONS)]
@@ -321,38 +360,21 @@ def run(ctx: Context) -> dict[str, pd.DataFrame]:
     weight_rows: list[dict] = []
     passive_rows: list[dict] = []
     trace = None
-    for subject, subject_trials in ctx.iterate(list(trials.groupby("subject", sort=True)),
-                                               "Biodex subjects"):
-        prepared = []
-        for _, row in subject_trials.iterrows():
-            if row["trial_id"] in failed:
-                continue
-            try:
-                prepared.append(prepare_trial(row, ctx.recordings(row)["main"], settings,
-                                              study.settings.filter.mains_hz,
-                                              study.settings.filter.spike_threshold_mad))
-            except RawFormatError as exc:
-                ctx.report_failure(row["trial_id"], str(exc))
-                qa.append(check(where(row, "biodex"), "read", "fail", message=str(exc)))
-        for p in prepared:
-            qa += p.qa
-        rows, passive_ref, fit = analyse_subject(prepared, settings, qa)
-        contractions += rows
-        for velocity, ref in sorted(passive_ref.items()):
-            passive_rows.append({"subject": subject, "velocity_dps": velocity, **ref})
-        weight_rows.append({"subject": subject, **_fit_columns(fit)})
-        by_trial = pd.DataFrame(rows)
-        for p in prepared:
-            own = by_trial[by_trial["trial_id"] == p.row["trial_id"]] if len(by_trial) else by_trial
-            trial_rows.append(_trial_row(p, own))
-            if p.row["active"] == 0 or not len(p.events):
-                if p.row["active"] == 1:
-                    qa.append(check(where(p.row, "biodex"), "stimulation", "fail", message=(
-                        f"no stimulation found (no current above "
-                        f"{settings.current_threshold_ma:g} mA) in an active trial")))
-                continue
-            if trace is None and not p.isokinetic and p.row["session"] == "isometric":
-                trace = _trace(p, own)
+    units = []
+    for subject, group in trials.groupby("subject", sort=True):
+        readable = group[~group["trial_id"].isin(failed)]
+        units.append(ctx.unit(readable, (subject, readable)))
+    results = ctx.map(analyse_subject_trials, units, "Biodex")
+    for result in results:
+        if result is None:      # its worker died: its trials are failed, said in qa
+            continue
+        qa += result["qa"]
+        contractions += result["contractions"]
+        trial_rows += result["trial_rows"]
+        passive_rows += result["passive"]
+        weight_rows.append(result["weight"])
+        if trace is None:
+            trace = result["trace"]
 
     if not trial_rows:  # no readable Biodex trial: empty tables, and the reasons are in qa
         empty = {name: pd.DataFrame() for name in STAGE_TABLES}

@@ -29,7 +29,8 @@ from .results import (SIDES, STAGE_NAME, MergedSignals, PassiveProfile, TrialAna
 from .signals import merge_trial
 from .sweeps import assign_sweeps
 
-__all__ = ["CRANK_TABLE_STEP", "TABLES", "SessionResult", "analyse_session", "run", "trial_trace"]
+__all__ = ["CRANK_TABLE_STEP", "TABLES", "SessionResult", "analyse_session", "run", "session_tables",
+           "trial_trace"]
 
 CRANK_TABLE_STEP = 25          # cycling_crank keeps every 25th Computer 2 sample (10 Hz)
 TABLES = ("cycling_trials", "cycling_profiles", "cycling_sessions", "cycling_fatigue",
@@ -325,6 +326,16 @@ def _collect(ctx: Context, out: _Collected, subject: str, session: str,
     out.profiles += res.profiles
 
 
+def session_tables(ctx: Context, unit: tuple[str, str, pd.DataFrame]) -> _Collected:
+    """One subject × session through :func:`analyse_session`, as its rows of the stage's
+    tables: a unit of :meth:`Context.map <pipeline.runner.Context.map>`. Only these rows leave
+    the unit; the trials' signals do not outlive it."""
+    subject, session, rows = unit
+    out = _Collected([], [], [], [], [])
+    _collect(ctx, out, subject, session, analyse_session(ctx, rows))
+    return out
+
+
 def run(ctx: Context) -> dict[str, pd.DataFrame]:
     """The stage: every valid cycling trial, session by session, into the stage's tables."""
     study = ctx.study
@@ -332,9 +343,18 @@ def run(ctx: Context) -> dict[str, pd.DataFrame]:
     trials = trials[trials["session"].map(is_cycling)]
     trials = trials[~trials["trial_id"].isin(set(ctx.failed_trials))]
     out = _Collected([], [], [], [], [])
-    sessions_in_order = list(trials.groupby(["subject", "session"], sort=True))
-    for (subject, session), group in ctx.iterate(sessions_in_order, "Cycling sessions"):
-        _collect(ctx, out, subject, session, analyse_session(ctx, group))
+    units = [ctx.unit(group, (subject, session, group))
+             for (subject, session), group in trials.groupby(["subject", "session"], sort=True)]
+    for part in ctx.map(session_tables, units, "Cycling"):
+        if part is None:            # its worker died: its trials are failed, said in qa
+            continue
+        out.rows += part.rows
+        out.qa += part.qa
+        out.profiles += part.profiles
+        out.sessions += part.sessions
+        out.crank += part.crank
+        if out.trace is None:
+            out.trace = part.trace
     trial_table = carry_trial_columns(pd.DataFrame(out.rows), study.trials)
     # each trial's sweep of the searching strategy (003 §4.4.3), from trials.csv's rows (also
     # those set aside), so that a failed trial leaves its neighbours' runs intact; computed

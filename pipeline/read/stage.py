@@ -21,7 +21,7 @@ from ..qa import check, qa_rows, where, where_session
 from ..runner import Context, carry_trial_columns
 from .checks import STAGE, calibration_checks, duration_checks, saturation_checks
 
-__all__ = ["PREVIEW_POINTS", "run"]
+__all__ = ["PREVIEW_POINTS", "read_session", "run"]
 
 PREVIEW_POINTS = 1500
 
@@ -99,17 +99,35 @@ def _read_trial(ctx: Context, trial: pd.Series, at: dict) -> tuple[dict, dict, d
     return row, check(at, "read", "pass", message=""), recordings
 
 
-def _signal_checks(ctx: Context, trial: pd.Series, main, at: dict,
-                   checked_calibrations: set) -> list[dict]:
-    """QA rows of a read trial: calibration (once per file) and A/D saturation."""
-    rows = []
+def _signal_checks(ctx: Context, trial: pd.Series, main, at: dict) -> list:
+    """QA rows of a read trial: its calibration table's (marked with the table's path, so that
+    each table is checked once in the study) and A/D saturation."""
     calibration = ctx.calibration(trial["path_calibration"])
-    if trial["path_calibration"] not in checked_calibrations:
-        checked_calibrations.add(trial["path_calibration"])
-        rows += calibration_checks(calibration, ctx.study.settings.qa, where_session(
-            trial["subject"], trial["session"], STAGE))
-    rows += saturation_checks(main, at)
-    return rows
+    rows = [("calibration", str(trial["path_calibration"]), calibration_checks(
+        calibration, ctx.study.settings.qa, where_session(trial["subject"], trial["session"],
+                                                          STAGE)))]
+    return rows + saturation_checks(main, at)
+
+
+def read_session(ctx: Context, trials: pd.DataFrame) -> dict:
+    """One subject × session's trials read and checked: their inventory rows, QA rows (a
+    calibration table's checks tagged with its path) and the previews of its first readable
+    trial. A unit of :meth:`Context.map <pipeline.runner.Context.map>`."""
+    rows, qa_list, previews = [], [], []
+    for _, trial in trials.iterrows():
+        at = where(trial, STAGE)
+        row, read_check, recordings = _read_trial(ctx, trial, at)
+        rows.append(row)
+        qa_list.append(read_check)
+        if recordings is None:
+            continue
+        main = recordings["main"]
+        qa_list += _signal_checks(ctx, trial, main, at)
+        if not previews:
+            previews.append(_preview(trial, main, "main"))
+            if recordings.get("c1") is not None:
+                previews.append(_preview(trial, recordings["c1"], "c1"))
+    return {"rows": rows, "qa": qa_list, "previews": previews}
 
 
 def _inventory(rows: list[dict], trials: pd.DataFrame) -> pd.DataFrame:
@@ -125,27 +143,31 @@ def _inventory(rows: list[dict], trials: pd.DataFrame) -> pd.DataFrame:
 
 
 def run(ctx: Context) -> dict[str, pd.DataFrame]:
-    """Reads and calibrates every trial: the inventory, the signal previews and the QA rows."""
+    """Reads and calibrates every trial, one unit per subject × session: the inventory, the
+    signal previews and the QA rows."""
     study = ctx.study
-    rows, qa_list, previews = [], [], []
-    previewed: set[tuple[str, str]] = set()
-    checked_calibrations: set = set()
-    for trial in ctx.iterate(study.trials, "Reading trials"):
-        at = where(trial, STAGE)
-        row, read_check, recordings = _read_trial(ctx, trial, at)
-        rows.append(row)
-        qa_list.append(read_check)
-        if recordings is None:
+    trials = study.trials
+    sessions = list(trials.groupby(["subject", "session"], sort=False, dropna=False))
+    results = ctx.map(read_session, [ctx.unit(group) for _, group in sessions], "Reading")
+    rows, qa_list, previews = {}, [], []
+    checked_calibrations: set[str] = set()
+    for (_, group), result in zip(sessions, results):
+        if result is None:        # its worker died: the trials are failed, said in qa
+            for position, (_, trial) in zip(group.index, group.iterrows()):
+                rows[position] = _trial_columns(trial) | {"read_status": "failed",
+                                                          "error": "worker process died"}
             continue
-        main = recordings["main"]
-        qa_list += _signal_checks(ctx, trial, main, at, checked_calibrations)
-        key = (trial["subject"], trial["session"])
-        if key not in previewed:
-            previewed.add(key)
-            previews.append(_preview(trial, main, "main"))
-            if recordings.get("c1") is not None:
-                previews.append(_preview(trial, recordings["c1"], "c1"))
-    inventory = _inventory(rows, study.trials)
+        rows.update(zip(group.index, result["rows"]))
+        for entry in result["qa"]:
+            if isinstance(entry, tuple):            # a calibration table's checks: once
+                _, path, checks = entry
+                if path not in checked_calibrations:
+                    checked_calibrations.add(path)
+                    qa_list += checks
+            else:
+                qa_list.append(entry)
+        previews += result["previews"]
+    inventory = _inventory([rows[i] for i in trials.index if i in rows], trials)
     qa_list += duration_checks(inventory, study.settings.qa)
     preview = (pd.concat(previews, ignore_index=True) if previews else pd.DataFrame(
         columns=["trial_id", "subject", "session", "computer", "channel", "unit", "time_s",

@@ -367,7 +367,7 @@ def _cores() -> int:
 
 
 def build_report(processed_dir: Path, reports_dir: Path, study_name: str,
-                 jobs: int | None = None) -> Path:
+                 jobs: int | None = None, cache=None) -> Path:
     """Write ``reports_dir/index.html`` and ``reports_dir/figures/`` from the tables in
     ``processed_dir``.
 
