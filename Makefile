@@ -46,8 +46,17 @@ lint: $(STAMP_TEST)
 	$(BIN)/lint-imports
 	$(BIN)/ruff check $(DOCSTRING_CHECKED)
 
-bench: $(STAMP_RUN)
+STAMP_BENCH := $(VENV)/.installed-bench
+
+$(STAMP_BENCH): pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[bench]'
+	touch $@ $(STAMP_RUN)
+
+# Full-scale benchmarks (minutes; not part of make test): docs/performance.md holds their figures.
+bench: $(STAMP_BENCH)
 	$(BIN)/python benchmarks/bench_read.py
+	$(BIN)/python benchmarks/bench_run.py --example
 
 # Regenerate the bundled example study (see raw/example/README.md).
 example: $(STAMP_RUN)

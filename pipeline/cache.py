@@ -134,13 +134,29 @@ class Cache:
         self.limit_bytes = int(limit_bytes)
         self.enabled = enabled
         self.stats = CacheStats()
+        self._checked: bool | None = None       # the folder is someone else's: never used
+
+    def is_nmes_cache(self) -> bool:
+        """The folder is absent, empty, or nmes's (it holds nmes's ``CACHEDIR.TAG``): nmes
+        writes and deletes only there."""
+        if not self.folder.exists():
+            return True
+        if not self.folder.is_dir() or self.folder.is_symlink():
+            return False
+        tag = self.folder / _MARKER
+        if tag.is_file():
+            try:
+                return tag.read_text() == _TAG
+            except (OSError, UnicodeDecodeError):
+                return False
+        return not any(self.folder.iterdir())
 
     def _path(self, key: str) -> Path:
         return self.folder / key[:2] / f"{key}.pkl"
 
     def get(self, key: str, kind: str = "unit"):
         """The stored result, or ``None`` (a miss; also for a damaged entry)."""
-        if not self.enabled:
+        if not self.enabled or self._foreign():
             self.stats.count(kind, False)
             return None
         path = self._path(key)
@@ -159,6 +175,8 @@ class Cache:
         """Store ``value`` under ``key`` atomically; a cache that cannot be written is skipped
         (the run's outputs do not depend on it)."""
         path = self._path(key)
+        if self._foreign():
+            return
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             tag = self.folder / _MARKER
@@ -175,10 +193,15 @@ class Cache:
         except OSError:
             return
 
+    def _foreign(self) -> bool:
+        if self._checked is None:
+            self._checked = not self.is_nmes_cache()
+        return self._checked
+
     def entries(self) -> list[tuple[Path, int, float]]:
         """Every entry: path, bytes, last use (modification time)."""
         found = []
-        if not self.folder.is_dir():
+        if not self.folder.is_dir() or self._foreign():
             return found
         for path in self.folder.glob("??/*.pkl"):
             try:
@@ -194,6 +217,8 @@ class Cache:
     def evict(self) -> int:
         """Remove least recently used entries until the cache is within its limit, and stale
         temporary files of interrupted writes; returns the entries removed."""
+        if self._foreign():
+            return 0
         now = time.time()
         for tmp in self.folder.glob("??/.*.tmp") if self.folder.is_dir() else ():
             try:
@@ -217,9 +242,13 @@ class Cache:
 
     def clear(self) -> int:
         """Delete every entry (only nmes's own files: entries, temporaries, the tag, then the
-        emptied folders); returns the entries removed."""
+        emptied folders); returns the entries removed. Raises :class:`ValueError` for a folder
+        that is not nmes's cache."""
         if not self.folder.is_dir():
             return 0
+        if self._foreign():
+            raise ValueError(f"{self.folder} is not an nmes cache (no nmes CACHEDIR.TAG in it): "
+                             "nothing deleted")
         removed = 0
         for sub in self.folder.glob("??"):
             if not sub.is_dir():

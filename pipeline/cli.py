@@ -23,10 +23,10 @@ import pandas as pd
 
 from . import read
 from .biodex.report import plot_trace
-from .cache import CACHE_FOLDER, Cache
+from .cache import CACHE_FOLDER, DEFAULT_LIMIT_BYTES, Cache
 from .biodex.stage import inspect_trial
 from .cycling.commands import inspect as inspect_cycling, trial_figure_options
-from .execute import make_executor
+from .execute import cpu_seconds, make_executor
 from .report import build_report
 from .runner import Context, output_folders, run_stages
 from .simulate import simulate_study
@@ -97,8 +97,13 @@ def main():
               help="The incremental cache's folder [default: <processed root>/.nmes-cache].")
 @click.option("--no-cache", is_flag=True,
               help="Compute everything again (the results are still stored for the next run).")
+@click.option("--cache-limit-mb", type=click.IntRange(min=0), default=DEFAULT_LIMIT_BYTES // 2**20,
+              show_default=True, envvar="NMES_CACHE_LIMIT_MB", show_envvar=True,
+              help="The cache's size limit: the least recently used entries are removed after "
+                   "the run until it fits.")
 def run(study_dir: Path, processed_root: Path, reports_root: Path, quiet: bool, jobs: int | None,
-        executor: str, scheduler: str | None, cache_dir: Path | None, no_cache: bool):
+        executor: str, scheduler: str | None, cache_dir: Path | None, no_cache: bool,
+        cache_limit_mb: int):
     """Process STUDY_DIR (default raw/example) into processed/<study>/ and reports/<study>/."""
     if executor == "dask" and scheduler is None:
         raise click.UsageError("--executor dask needs --scheduler ADDRESS")
@@ -107,14 +112,16 @@ def run(study_dir: Path, processed_root: Path, reports_root: Path, quiet: bool, 
     study = load_usable_study(study_dir)
     # both folders checked before anything runs: a refusal leaves everything as it was
     _, reports_dir = output_folders(study, processed_root, reports_root)
-    cache = Cache(cache_dir or Path(processed_root) / CACHE_FOLDER, enabled=not no_cache)
+    cache = Cache(cache_dir or Path(processed_root) / CACHE_FOLDER, cache_limit_mb * 2**20,
+                  enabled=not no_cache)
     with make_executor(jobs, "dask" if executor == "dask" else "pool", scheduler) as pool:
         ctx, out_dir = run_stages(study, all_stages(), processed_root, progress=not quiet,
                                   executor=pool, cache=cache)
         ctx.print_repeats()
-        started = time.perf_counter()
+        started, cpu = time.perf_counter(), cpu_seconds()
         report = build_report(out_dir, reports_dir, study.name, jobs=jobs, cache=cache)
         ctx.timings_s["report"] = time.perf_counter() - started
+        ctx.cpu_s["report"] = cpu_seconds() - cpu
     with output_errors(reports_dir):    # how this run was made: outside the reproducible outputs
         command = ["nmes", "run", str(study_dir), "--processed", str(processed_root),
                    "--reports", str(reports_root), *(["--quiet"] if quiet else []),
@@ -124,7 +131,8 @@ def run(study_dir: Path, processed_root: Path, reports_root: Path, quiet: bool, 
                    *(["--cache", str(cache_dir)] if cache_dir else []),
                    *(["--no-cache"] if no_cache else [])]
         write_json(reports_dir / "run.json",
-                   run_record(command, study, out_dir, reports_dir, ctx.timings_s, cache.stats))
+                   run_record(command, study, out_dir, reports_dir, ctx.timings_s, cache.stats,
+                              ctx.cpu_s))
     if not quiet:
         n = len(study.trials)
         status = ctx.tables["qa"]["status"].value_counts()
@@ -318,6 +326,51 @@ def simulate(out_dir: Path, n_subjects, seed: int, scale: str, compress: bool, n
     simulate_study(out_dir, n_subjects=n_subjects, seed=seed, scale=scale, compress=compress,
                    noise_scale=noise_scale, passive_drift_scale=passive_drift_scale)
     click.echo(f"simulated study written to {out_dir}", err=True)
+
+
+@main.group("cache")
+def cache_group():
+    """The incremental cache of nmes run (docs/performance.md): what it holds, or empty it."""
+
+
+def _cache_option(command):
+    command = click.option("--processed", "processed_root", type=click.Path(path_type=Path),
+                           default=Path("processed"), show_default=True,
+                           help="The processed root whose cache (<root>/.nmes-cache) is meant.")(
+        command)
+    return click.option("--cache", "cache_dir", type=click.Path(file_okay=False, path_type=Path),
+                        default=None, envvar="NMES_CACHE", show_envvar=True,
+                        help="The cache's folder, if not the processed root's.")(command)
+
+
+@cache_group.command("info")
+@_cache_option
+@click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
+def cache_info(processed_root: Path, cache_dir: Path | None, as_json: bool):
+    """Where the cache is, how many entries it holds and their size."""
+    cache = Cache(cache_dir or processed_root / CACHE_FOLDER)
+    if not cache.is_nmes_cache():
+        raise UserError(f"{cache.folder} is not an nmes cache (no nmes CACHEDIR.TAG in it)")
+    entries = cache.entries()
+    record = {"folder": str(cache.folder), "entries": len(entries),
+              "bytes": sum(size for _, size, _ in entries)}
+    if as_json:
+        click.echo(json.dumps(record, indent=2))
+    else:
+        click.echo(f"{record['folder']}: {record['entries']} entries, "
+                   f"{record['bytes'] / 2**20:.1f} MB")
+
+
+@cache_group.command("clear")
+@_cache_option
+def cache_clear(processed_root: Path, cache_dir: Path | None):
+    """Delete every entry of the cache (the next run computes everything)."""
+    cache = Cache(cache_dir or processed_root / CACHE_FOLDER)
+    try:
+        removed = cache.clear()
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
+    click.echo(f"{cache.folder}: {removed} entries removed", err=True)
 
 
 if __name__ == "__main__":  # pragma: no cover

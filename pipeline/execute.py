@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import resource
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -25,7 +26,7 @@ from dataclasses import dataclass
 from .tables import UserError
 
 __all__ = ["Crashed", "DaskExecutor", "Executor", "PoolExecutor", "Progress", "SerialExecutor",
-           "available_cores", "make_executor"]
+           "available_cores", "cpu_seconds", "make_executor"]
 
 
 @dataclass(frozen=True)
@@ -33,6 +34,13 @@ class Crashed:
     """An item whose worker died twice (the message says how)."""
 
     message: str
+
+
+def cpu_seconds() -> float:
+    """CPU seconds of this process and of its finished workers (a pool's, once joined)."""
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
 def available_cores() -> int:

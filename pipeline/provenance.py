@@ -110,14 +110,18 @@ def provenance(study: Study) -> dict:
 
 
 def run_record(command: list[str], study: Study, processed: Path, reports: Path,
-               timings_s: dict[str, float], cache_stats=None) -> dict:
+               timings_s: dict[str, float], cache_stats=None,
+               cpu_s: dict[str, float] | None = None) -> dict:
     """What ``run.json`` holds: how this run was made (not part of the reproducible outputs):
-    the command, with every option spelled out, the folders, each stage's seconds and what the
-    cache gave (hits and misses by kind of unit: ``unit``, ``stage``, ``section``)."""
+    the command, with every option spelled out, the folders, each stage's wall and CPU seconds
+    (CPU: this process and its worker pools) and what the
+    cache gave (hits and misses by kind: ``unit:<stage>``, ``stage:<stage>``, ``section``)."""
     record = {"command": command, "cwd": str(Path.cwd()),
               "study_dir": str(Path(study.root).resolve()),
               "processed": str(Path(processed).resolve()), "reports": str(Path(reports).resolve()),
               "stage_seconds": {k: round(v, 3) for k, v in timings_s.items()}}
+    if cpu_s is not None:
+        record["stage_cpu_seconds"] = {k: round(v, 3) for k, v in cpu_s.items()}
     if cache_stats is not None:
         record["cache"] = {"hits": dict(sorted(cache_stats.hits.items())),
                            "misses": dict(sorted(cache_stats.misses.items()))}

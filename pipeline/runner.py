@@ -27,7 +27,7 @@ import pandas as pd
 
 from . import io as rawio
 from .cache import Cache, file_hash, frame_hash, key_of
-from .execute import Crashed, Executor, Progress, SerialExecutor
+from .execute import Crashed, Executor, Progress, SerialExecutor, cpu_seconds
 from .provenance import input_files, provenance
 from .qa import check, qa_rows, where_study
 from .registry import Stage
@@ -173,6 +173,7 @@ class Context:
     _repeats: dict[str, int] = field(default_factory=dict)
     cache_size: int = 8
     timings_s: dict[str, float] = field(default_factory=dict)   # for run.json, never the tables
+    cpu_s: dict[str, float] = field(default_factory=dict)       # this process and its pools'
     executor: Executor = field(default_factory=SerialExecutor)
     cache: Cache | None = None
     stage: Stage | None = None
@@ -229,7 +230,7 @@ class Context:
         outcomes: list = [None] * len(units)
         todo = []
         for i, key in enumerate(keys):
-            hit = self.cache.get(key, "unit") if key is not None else None
+            hit = self.cache.get(key, f"unit:{stage}") if key is not None else None
             if hit is None:
                 todo.append(i)
             else:
@@ -416,11 +417,13 @@ def _where(exc: BaseException) -> str:
 
 
 def _inputs_key(ctx: Context) -> list:
-    """Every input file of the study (relative name and SHA-256): the part of a stage's cache
-    key that stands for the raw data it may read."""
+    """Every input file of the study but study.toml (relative name and SHA-256): the part of a
+    stage's cache key that stands for the data it may read. The settings are in the key
+    section by section, so that a change to one stage's settings reruns only what reads them."""
     root = Path(ctx.study.root).resolve()
+    toml = root / "study.toml"
     return [[p.relative_to(root).as_posix() if p.is_relative_to(root) else str(p),
-             ctx.file_hash(p)] for p in input_files(ctx.study)]
+             ctx.file_hash(p)] for p in input_files(ctx.study) if p != toml]
 
 
 def _run_stage(ctx: Context, stage: Stage, inputs_key: list) -> dict[str, pd.DataFrame]:
@@ -442,7 +445,7 @@ def _run_stage(ctx: Context, stage: Stage, inputs_key: list) -> dict[str, pd.Dat
                          root=str(study.root), inputs=inputs_key,
                          tables={n: frame_hash(tables.get(n)) for n in readable},
                          failed=sorted(ctx.failed_trials))
-            hit = ctx.cache.get(key, "stage")
+            hit = ctx.cache.get(key, f"stage:{stage.name}")
             if hit is not None:
                 produced, failures, unit_qa = hit
                 for trial_id, message in failures:
@@ -480,7 +483,7 @@ def _run_into(study: Study, stages: Sequence[Stage], out_dir: Path, progress: bo
             ctx.stage_errors[stage.name] = message
             print(f"nmes: {message}", file=sys.stderr)
             continue
-        started = time.perf_counter()
+        started, cpu = time.perf_counter(), cpu_seconds()
         try:
             produced = dict(_run_stage(ctx, stage, inputs_key))
         except Exception as exc:  # noqa: BLE001 - one stage's bug must not lose the others' work
@@ -494,6 +497,7 @@ def _run_into(study: Study, stages: Sequence[Stage], out_dir: Path, progress: bo
                                            "fail", message=message)]))
             continue
         ctx.timings_s[stage.name] = time.perf_counter() - started
+        ctx.cpu_s[stage.name] = cpu_seconds() - cpu
         unexpected = set(produced) - set(stage.provides) - {"qa"}
         if unexpected:
             raise RuntimeError(f"stage {stage.name} returned undeclared table(s) {unexpected}")
