@@ -216,3 +216,32 @@ def test_cache_commands(study_copy, tmp_path, monkeypatch):
     assert (tmp_path / "processed" / ".nmes-cache" / "CACHEDIR.TAG").is_file()
     cleared = run_cli(["cache", "clear"], tmp_path)
     assert cleared.exit_code == 0 and not (tmp_path / "processed" / ".nmes-cache").exists()
+
+
+def _unit_that_dies_for_s02(ctx, rows):
+    if rows["subject"].iloc[0] == "S02":
+        os._exit(9)
+    return {"n": len(rows)}
+
+
+def _stage_with_a_dying_unit(ctx):
+    import pandas as pd
+    trials = ctx.study.valid_trials
+    groups = [g for _, g in trials.groupby("subject", sort=True)]
+    out = ctx.map(_unit_that_dies_for_s02, [ctx.unit(g) for g in groups], "test")
+    return {"unit_counts": pd.DataFrame({"n": [o["n"] if o else -1 for o in out]})}
+
+
+def test_a_worker_that_dies_fails_its_trials_not_the_run(study_copy, tmp_path):
+    from pipeline.registry import Stage
+    study = require_study(study_copy(tmp_path / "s"))
+    stage = Stage("dying", _stage_with_a_dying_unit, provides=("unit_counts",))
+    ctx, processed = run_stages(study, [stage], tmp_path / "p", executor=PoolExecutor(2))
+    s02 = set(study.valid_trials.loc[study.valid_trials["subject"] == "S02", "trial_id"])
+    assert set(ctx.failed_trials) == s02 and not ctx.stage_errors
+    assert all("worker process died twice" in m for m in ctx.failed_trials.values())
+    qa = ctx.tables["qa"]
+    assert (qa["check"] == "worker").sum() == 1
+    import pandas as pd
+    counts = pd.read_csv(processed / "unit_counts.csv")["n"].tolist()
+    assert counts[0] > 0 and counts[1] == -1
