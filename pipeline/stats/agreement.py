@@ -29,10 +29,9 @@ import math
 
 import numpy as np
 import pandas as pd
-import pingouin as pg
-from scipy import stats
 
 from ..inference import MIN_RESIDUAL_DF, MODEL_RTOL, SUBJECT, spread_is_noise, t_report
+from .ttest import paired_ttest
 
 __all__ = ["AGREEMENT_COLUMNS", "KEYS", "PROFILE_TABLES", "TEST_COLUMNS", "agreement",
            "modelled_profiles", "representative_levels", "variant_tests"]
@@ -96,23 +95,57 @@ def modelled_profiles(tables) -> tuple[pd.DataFrame | None, str]:
 
 def agreement(long: pd.DataFrame) -> pd.DataFrame:
     """Pearson r and RMS difference per trial × variant (003 §4.4.4)."""
+    from scipy import stats
+
+    gb = long.groupby(["trial_id", "variant"], sort=True)
+    codes = gb.ngroup().to_numpy(dtype=float)
+    valid = np.isfinite(codes)
+    if not valid.any():
+        return pd.DataFrame([], columns=AGREEMENT_COLUMNS)
+    # the rows of group 0, 1, … (sorted keys), each group's rows in their table order
+    order = np.flatnonzero(valid)[np.argsort(codes[valid], kind="stable")]
+    code = codes[order].astype(np.int64)
+    n_groups = int(code[-1]) + 1
+    m_all = long["measured_torque_nm"].to_numpy(float)[order]
+    y_all = long["model_torque_nm"].to_numpy(float)[order]
+    ok = np.isfinite(m_all) & np.isfinite(y_all)
+    sizes = np.bincount(code, minlength=n_groups)
+    firsts = order[np.r_[0, np.cumsum(sizes)[:-1]]]
+    n_ok = np.bincount(code[ok], minlength=n_groups)
+    m_ok, y_ok = m_all[ok], y_all[ok]
+    start_ok = np.r_[0, np.cumsum(n_ok)[:-1]]
+    rms = np.full(n_groups, np.nan)
+    msd = np.full(n_groups, np.nan)
+    constant = np.zeros(n_groups, bool)
+    r = np.full(n_groups, np.nan)
+    # groups with the same number of bins as one 2-D array: every statistic is the same
+    # reduction along the last axis as on the group alone
+    for length in np.unique(n_ok[n_ok >= 3]):
+        gs = np.flatnonzero(n_ok == length)
+        idx = start_ok[gs][:, None] + np.arange(length)
+        m, y = m_ok[idx], y_ok[idx]
+        diff = y - m
+        msd[gs] = np.mean(diff**2, axis=1)
+        rms[gs] = np.sqrt(msd[gs])
+        const = (np.std(m, axis=1) == 0) | (np.std(y, axis=1) == 0)
+        constant[gs] = const
+        if (~const).any():
+            r[gs[~const]] = stats.pearsonr(m[~const], y[~const], axis=1).statistic
     rows = []
-    for (tid, variant), g in long.groupby(["trial_id", "variant"], sort=True):
-        m = g["measured_torque_nm"].to_numpy(float)
-        y = g["model_torque_nm"].to_numpy(float)
-        ok = np.isfinite(m) & np.isfinite(y)
-        first = g.iloc[0]
-        row = {k: first[k] for k in KEYS} | {"variant": variant, "n_bins": int(ok.sum())}
-        if ok.sum() < 3:
-            rows.append(row | {"status": f"{int(ok.sum())} bins with both profiles"})
+    first_keys = long[KEYS].iloc[firsts].itertuples(index=False, name=None)
+    variants = long["variant"].to_numpy()[firsts]
+    for k, (keys, variant) in enumerate(zip(first_keys, variants)):
+        nb = int(n_ok[k])
+        row = dict(zip(KEYS, keys)) | {"variant": variant, "n_bins": nb}
+        if nb < 3:
+            rows.append(row | {"status": f"{nb} bins with both profiles"})
             continue
-        diff = y[ok] - m[ok]
-        row.update(rms_nm=float(np.sqrt(np.mean(diff**2))), mean_sq_diff_nm2=float(np.mean(diff**2)))
-        if np.std(m[ok]) == 0 or np.std(y[ok]) == 0:
+        row.update(rms_nm=float(rms[k]), mean_sq_diff_nm2=float(msd[k]))
+        if constant[k]:
             rows.append(row | {"status": "a constant profile: r undefined"})
             continue
-        r = stats.pearsonr(m[ok], y[ok]).statistic     # descriptive: bins are not units
-        rows.append(row | {"pearson_r": float(r), "status": "ok"})
+        # descriptive: bins are not units
+        rows.append(row | {"pearson_r": float(r[k]), "status": "ok"})
     return pd.DataFrame(rows, columns=AGREEMENT_COLUMNS)
 
 
@@ -127,10 +160,9 @@ def _paired_over_subjects(a: np.ndarray, b: np.ndarray) -> dict:
         return {"status": "not estimable",
                 "reason": "the variants differ by the same amount for every subject: t has no "
                           "error term"}
-    t = pg.ttest(a, b, paired=True)
-    out = {"t": float(t["T"].iloc[0]), "df": float(t["dof"].iloc[0]),
-           "p": float(t["p_val"].iloc[0]),
-           "cohen_d": float(np.sign(np.mean(a - b)) * t["cohen_d"].iloc[0]),   # signed d_av
+    t = paired_ttest(a, b)
+    out = {"t": float(t["T"]), "df": float(t["dof"]), "p": float(t["p_val"]),
+           "cohen_d": float(np.sign(np.mean(a - b)) * t["cohen_d"]),   # signed d_av
            "status": "ok", "reason": ""}
     out["report"] = t_report(out["t"], out["df"], out["p"], d=out["cohen_d"], n=int(a.size))
     return out
@@ -142,20 +174,38 @@ def variant_tests(long: pd.DataFrame, alpha: float = 0.05) -> pd.DataFrame:
     both variants have."""
     variants = sorted(long["variant"].dropna().unique())
     rows = []
-    sq = long.assign(sq=(long["model_torque_nm"] - long["measured_torque_nm"]) ** 2)
-    sq = sq[np.isfinite(sq["sq"])]
-    groups = [("all", sq)] + [(m, g) for m, g in sq.groupby("muscle", sort=True)]
+    sq = ((long["model_torque_nm"] - long["measured_torque_nm"]) ** 2).to_numpy(float)
+    keep = np.isfinite(sq)
+    # the keys as integer codes in their sorted order (what the pivot's sorted index and the
+    # groupby by subject see, without comparing strings): the same cells, order and means
+    codes, uniques = {}, {}
+    for k in ("subject", "trial_id", "variant", "muscle"):
+        codes[k], uniques[k] = pd.factorize(long[k], sort=True)
+        codes[k] = codes[k][keep]
+    keys = (codes["subject"] >= 0) & (codes["trial_id"] >= 0) & (codes["variant"] >= 0)
+    cells = pd.DataFrame({"subject": codes["subject"][keys], "trial_id": codes["trial_id"][keys],
+                          "angle_deg": long["angle_deg"].to_numpy()[keep][keys],
+                          "variant": codes["variant"][keys], "sq": sq[keep][keys]})
+    code_of = {v: k for k, v in enumerate(uniques["variant"])}
+    muscle = codes["muscle"][keys]
+    groups = [("all", cells)] + [(uniques["muscle"][m], cells[muscle == m])
+                                 for m in np.unique(muscle[muscle >= 0])]
+    wides = {}
     for i, va in enumerate(variants):
         for vb in variants[i + 1:]:
-            for muscle, g in groups:
-                wide = g.pivot_table(index=["subject", "trial_id", "angle_deg"],
-                                     columns="variant", values="sq", aggfunc="mean")
-                if va not in wide.columns or vb not in wide.columns:
+            for muscle_name, g in groups:
+                if muscle_name not in wides:
+                    wides[muscle_name] = g.pivot_table(
+                        index=["subject", "trial_id", "angle_deg"], columns="variant",
+                        values="sq", aggfunc="mean")
+                wide = wides[muscle_name]
+                ca, cb = code_of[va], code_of[vb]
+                if ca not in wide.columns or cb not in wide.columns:
                     continue
-                both = wide[[va, vb]].dropna()
+                both = wide[[ca, cb]].dropna()
                 per_subject = both.groupby(level="subject").mean()
-                a, b = per_subject[va].to_numpy(float), per_subject[vb].to_numpy(float)
-                row = {"muscle": muscle, "unit": SUBJECT, "n_units": int(a.size),
+                a, b = per_subject[ca].to_numpy(float), per_subject[cb].to_numpy(float)
+                row = {"muscle": muscle_name, "unit": SUBJECT, "n_units": int(a.size),
                        "n_trials": int(both.index.get_level_values("trial_id").nunique()),
                        "variant_a": va, "variant_b": vb,
                        "mean_sq_a": float(a.mean()) if a.size else math.nan,

@@ -1,8 +1,9 @@
 """One-way repeated-measures ANOVA with Mauchly's test and the Greenhouse–Geisser correction, and
 the planned within-subject contrasts (seed 003 §4.3.8, §4.4.4; seed 000 §3–4).
 
-The statistics are pingouin's (:func:`pingouin.rm_anova` with ``correction=True``,
-:func:`pingouin.ttest` paired); this module only prepares the long-format data, applies the
+The statistics are pingouin's (:func:`pingouin.rm_anova` with ``correction=True``, and the paired
+:func:`pingouin.ttest` as :func:`.ttest.paired_ttest` computes it without the power and Bayes
+factor it also computes); this module only prepares the long-format data, applies the
 listwise exclusion the thesis's SPSS analyses imply (a subject missing any level is left out,
 and named), decides which p-value is *used* and writes tidy rows.
 
@@ -36,10 +37,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-import pingouin as pg
 
 from ..inference import (MIN_RESIDUAL_DF, SUBJECT, f_report, noise_floor, spread_is_noise,
                         t_report)
+from .ttest import paired_ttest
 
 __all__ = ["ANOVA_COLUMNS", "CONTRAST_COLUMNS", "EXCLUSION_COLUMNS", "complete_cases", "contrasts",
            "level_label", "rm_anova"]
@@ -75,8 +76,9 @@ def complete_cases(data: pd.DataFrame, dv: str, within: str, subject: str,
     d = d.groupby([subject, within], sort=True, as_index=False)[dv].mean()
     excluded = []
     keep = []
+    subjects, levels_had = d[subject].to_numpy(), d[within].to_numpy()
     for s in sorted(data[subject].dropna().unique(), key=str):
-        have = set(d.loc[d[subject] == s, within])
+        have = set(levels_had[subjects == s])
         missing = [lv for lv in levels if lv not in have]
         if missing:
             excluded.append({"subject": s, "missing_levels": ", ".join(level_label(m) for m in missing),
@@ -244,11 +246,15 @@ def rm_anova(data: pd.DataFrame, dv: str, within: str, subject: str, levels: lis
               or _noise_reason(d, dv, within, subject, (n - 1) * (k - 1)))
     if reason is not None:
         return _not_estimable(row, reason), d, excluded
+    import pingouin as pg
+
+    # one call: generalised η² is the effect size it reports; partial η² is pingouin's
+    # ss_effect / (ss_effect + ss_error) of the same sums of squares
     res = pg.rm_anova(data=d, dv=dv, within=within, subject=subject, correction=True,
-                      detailed=True, effsize="np2")
-    eff, err = res.iloc[0], res.iloc[1]
-    ng2 = pg.rm_anova(data=d, dv=dv, within=within, subject=subject, correction=True,
-                      detailed=False, effsize="ng2")
+                      detailed=True, effsize="ng2")
+    eff, err = res.iloc[0].copy(), res.iloc[1]
+    ng2 = res.iloc[[0]][["ng2"]].reset_index(drop=True)
+    eff["np2"] = eff["SS"] / (eff["SS"] + err["SS"])
     sph = _sphericity(eff, n, k, sphericity_alpha)
     row.update(mauchly_w=sph.w, mauchly_p=sph.pw, mauchly_status=sph.mauchly, eps_gg=sph.eps,
                sphericity_testable=bool(sph.testable), sphericity_violated=sph.violated,
@@ -303,17 +309,18 @@ def contrasts(d: pd.DataFrame, dv: str, within: str, subject: str, levels: list,
                                    f"{np.std(diff, ddof=1):.3g}, at the rounding noise of the "
                                    f"values, ≤ {noise_floor(x, y):.3g}): t has no error term"})
             continue
-        t = pg.ttest(x, y, paired=True, confidence=0.95)
-        ci = t["CI95"].iloc[0]
-        tv = float(t["T"].iloc[0])
-        rows.append({**base, "t": tv, "df": float(t["dof"].iloc[0]), "F": tv * tv,
-                     "p": float(t["p_val"].iloc[0]), "ci_low": float(ci[0]),
+        t = paired_ttest(x, y, confidence=0.95)
+        ci = t["ci"]
+        tv = float(t["T"])
+        rows.append({**base, "t": tv, "df": float(t["dof"]), "F": tv * tv,
+                     "p": float(t["p_val"]), "ci_low": float(ci[0]),
                      "ci_high": float(ci[1]),
-                     # pingouin gives |d_av|; signed like the mean difference
-                     "cohen_d": float(np.sign(diff.mean()) * t["cohen_d"].iloc[0])})
+                     # |d_av|, as pingouin's; signed like the mean difference
+                     "cohen_d": float(np.sign(diff.mean()) * t["cohen_d"])})
     out = pd.DataFrame(rows, columns=CONTRAST_COLUMNS)
     ok = out["p"].notna()
     if ok.any():
+        import pingouin as pg
         out.loc[ok, "p_holm"] = pg.multicomp(out.loc[ok, "p"].to_numpy(float), method="holm")[1]
     out["significant"] = out["p_holm"].lt(alpha).fillna(False).astype(bool)
     out.loc[ok, "report"] = [t_report(r.t, r.df, r.p, p_holm=r.p_holm, d=r.cohen_d, n=r.n_units)

@@ -8,7 +8,8 @@ subject-day *i*::
 
 with a, b shared by all subjects and c_i, d_i per subject-day, fitted by non-linear least squares
 (:func:`scipy.optimize.curve_fit`, ``method="trf"``, analytic Jacobian, the covariance
-s²(JᵀJ)⁻¹ that curve_fit returns). Peak angle (Eq. 4.4.4.4) = −a/(2b), a maximum only if b < 0.
+s²(JᵀJ)⁻¹ that curve_fit returns; run by :func:`scipy.optimize.least_squares` as curve_fit
+runs it, without curve_fit's per-call checks). Peak angle (Eq. 4.4.4.4) = −a/(2b), a maximum only if b < 0.
 
 Uncertainty:
 
@@ -49,13 +50,12 @@ import warnings
 
 import numpy as np
 import pandas as pd
-from scipy import optimize, stats
 
 from ..inference import MIN_RESIDUAL_DF, SUBJECT
-from ..signal import circular_mean_deg
 
 __all__ = ["MIN_BOOTSTRAP_SUBJECTS", "PEAK_COLUMNS", "POINT_COLUMNS", "TERM_COLUMNS",
-           "bootstrap_peak", "fit_eq_4443", "peak_and_errors", "peak_regression", "unwrap_deg"]
+           "bootstrap_peak", "fit_eq_4443", "peak_and_errors", "peak_regression", "peak_row",
+           "unwrap_deg"]
 
 PEAK_COLUMNS = [
     "muscle", "sweep", "scope", "group", "form", "angle_source", "status", "message", "n_trials",
@@ -77,7 +77,11 @@ POINT_COLUMNS = ["muscle", "sweep", "trial_id", "subject", "session", "group", "
 def unwrap_deg(deg, centre: float | None = None) -> tuple[np.ndarray, float]:
     """Angles within ±180° of ``centre`` (default their circular mean), and the centre."""
     deg = np.asarray(deg, dtype=float)
-    c = circular_mean_deg(deg) if centre is None else float(centre)
+    if centre is None:
+        from ..signal import circular_mean_deg     # (pipeline.signal imports scipy.signal)
+        c = circular_mean_deg(deg)
+    else:
+        c = float(centre)
     return c + np.mod(deg - c + 180.0, 360.0) - 180.0, c
 
 
@@ -92,6 +96,14 @@ class _Model:
         self.dpos[self.fg] = np.arange(self.fg.size)
         self.form = form
         self.p = 2 + n_groups + self.fg.size
+        self.u2 = u**2
+        n = u.size
+        self._rows = np.arange(n)
+        self._has = self.dpos[gidx] >= 0
+        self._rows_has = self._rows[self._has]
+        self._col_c = 2 + gidx
+        self._col_d = 2 + self.G + self.dpos[gidx[self._has]]
+        self._last = None                    # (theta, q, e) of the last value()
 
     def split(self, theta):
         alpha, beta = theta[0], theta[1]
@@ -100,30 +112,40 @@ class _Model:
         d[self.fg] = theta[2 + self.G:]
         return alpha, beta, c, d
 
-    def __call__(self, _x, *theta):
-        alpha, beta, c, d = self.split(np.asarray(theta))
-        q = alpha * self.u + beta * self.u**2 + c[self.g]
+    def _parts(self, theta):
+        last = self._last
+        if last is not None and last[0] is theta:
+            return last[1], last[2]
+        alpha, beta, c, d = self.split(theta)
+        q = alpha * self.u + beta * self.u2 + c[self.g]
         e = np.exp(d[self.g] * self.t)
+        self._last = (theta, q, e)
+        return q, e
+
+    def value(self, theta: np.ndarray) -> np.ndarray:
+        """The model's power at parameters ``theta`` (an array)."""
+        q, e = self._parts(theta)
         return q * e if self.form == "multiplicative" else q + e
 
-    def jac(self, _x, *theta):
-        alpha, beta, c, d = self.split(np.asarray(theta))
-        n = self.u.size
-        J = np.zeros((n, self.p))
-        e = np.exp(d[self.g] * self.t)
-        rows = np.arange(n)
+    def jacobian(self, theta: np.ndarray) -> np.ndarray:
+        """∂ power / ∂ theta, shape (n, p)."""
+        q, e = self._parts(theta)
+        J = np.zeros((self.u.size, self.p))
         if self.form == "multiplicative":
-            q = alpha * self.u + beta * self.u**2 + c[self.g]
-            J[:, 0], J[:, 1] = self.u * e, self.u**2 * e
-            J[rows, 2 + self.g] = e
-            has = self.dpos[self.g] >= 0
-            J[rows[has], 2 + self.G + self.dpos[self.g[has]]] = (self.t * q * e)[has]
+            J[:, 0], J[:, 1] = self.u * e, self.u2 * e
+            J[self._rows, self._col_c] = e
+            J[self._rows_has, self._col_d] = (self.t * q * e)[self._has]
         else:
-            J[:, 0], J[:, 1] = self.u, self.u**2
-            J[rows, 2 + self.g] = 1.0
-            has = self.dpos[self.g] >= 0
-            J[rows[has], 2 + self.G + self.dpos[self.g[has]]] = (self.t * e)[has]
+            J[:, 0], J[:, 1] = self.u, self.u2
+            J[self._rows, self._col_c] = 1.0
+            J[self._rows_has, self._col_d] = (self.t * e)[self._has]
         return J
+
+    def __call__(self, _x, *theta):
+        return self.value(np.asarray(theta, dtype=float))
+
+    def jac(self, _x, *theta):
+        return self.jacobian(np.asarray(theta, dtype=float))
 
     def start(self, y):
         """Linear least squares with a per-group linear trend in trial as the fatigue term."""
@@ -160,6 +182,95 @@ def _empty_row(**kw) -> dict:
     return row
 
 
+def _setup(x, y, t, labels, gidx, *, form: str, min_trials_for_fatigue: int, count_from: str):
+    """The model of one regression from unwrapped angles ``x``, power ``y``, trial numbers ``t``
+    and the subject-day index ``gidx`` into the sorted ``labels``; or an error message."""
+    G = labels.size
+    # trials counted from each subject-day's first trial of the sweep (see the module notes)
+    first = np.full(G, np.inf)
+    np.minimum.at(first, gidx, t)
+    if count_from == "sweep":
+        t = t - first[gidx]
+    counts = np.bincount(gidx, minlength=G)
+    distinct = np.unique(np.round(x, 6)).size
+    out = _model_of(x, y, t, gidx, counts, form=form,
+                    min_trials_for_fatigue=min_trials_for_fatigue, distinct=distinct)
+    return out if isinstance(out, str) else (*out, t, counts)
+
+
+def _model_of(x, y, t, gidx, counts, *, form: str, min_trials_for_fatigue: int, distinct: int):
+    """:class:`_Model` on the centred angles and its centre x0 and fatigue groups, or why the
+    regression cannot be fitted; ``t`` already counted, ``counts`` the trials per group and
+    ``distinct`` the number of distinct angles (to 1e-6°)."""
+    G = counts.size
+    fatigue = np.flatnonzero(counts >= max(int(min_trials_for_fatigue), 2))
+    x0 = float(x.mean())
+    model = _Model(x - x0, t, gidx, G, fatigue, form)
+    n = y.size
+    if distinct < 3:
+        return f"{distinct} distinct angle(s): a quadratic needs 3"
+    if n <= model.p:
+        return (f"{n} trials for {model.p} parameters (2 shared + {G} c_i + "
+                f"{fatigue.size} d_i): no residual degrees of freedom")
+    return model, x0, fatigue
+
+
+def _warm_start(start, labels, x0: float, fatigue):
+    """``start`` (a, b, {group: c_i}, {group: d_i}) as centred parameters, or None if any is
+    missing or not finite."""
+    a0, b0, c_of, d_of = start
+    return _centred_start(a0, b0, np.array([c_of.get(lab, math.nan) for lab in labels]),
+                          np.array([d_of.get(lab, math.nan) for lab in labels]), x0, fatigue)
+
+
+def _centred_start(a0: float, b0: float, c: np.ndarray, d: np.ndarray, x0: float, fatigue):
+    """(a, b, c_i, d_i) of the uncentred equation as [α, β, c_i(u), d_j], or None if not all
+    finite."""
+    al0 = a0 + 2.0 * b0 * x0
+    c0 = c + al0 * x0 - b0 * x0**2
+    warm = np.concatenate(([al0, b0], c0, d[fatigue]))
+    return warm if np.isfinite(warm).all() else None
+
+
+class FitFailed(Exception):
+    """The cases in which ``curve_fit`` raises (RuntimeError, ValueError, LinAlgError)."""
+
+
+def _solve(model: "_Model", y, p0, tol: float):
+    """Least squares as ``curve_fit(method="trf", x_scale="jac")`` does it
+    (:func:`scipy.optimize.least_squares`, analytic Jacobian): the parameters, the Jacobian
+    there and ½·RSS; :class:`FitFailed` where curve_fit raises."""
+    from scipy.optimize import least_squares
+
+    if not np.isfinite(y).all():
+        raise FitFailed("array must not contain infs or NaNs")
+    try:
+        res = least_squares(lambda th: model.value(th) - y, p0, jac=model.jacobian,
+                            method="trf", x_scale="jac", ftol=tol, xtol=tol, gtol=tol,
+                            max_nfev=2000)
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise FitFailed(str(exc)) from exc
+    if not res.success:
+        raise FitFailed(f"Optimal parameters not found: {res.message}")
+    return res.x, res.jac, res.cost
+
+
+def _covariance(J: np.ndarray, cost: float) -> np.ndarray:
+    """``curve_fit``'s covariance of the parameters: s²·(JᵀJ)⁺ by SVD with the singular values
+    below its threshold dropped, s² = 2·cost/(m − n); all inf when it cannot be estimated."""
+    from scipy.linalg import svd
+
+    m, n = J.shape
+    _, s, VT = svd(J, full_matrices=False)
+    threshold = np.finfo(float).eps * max(J.shape) * s[0]
+    s = s[s > threshold]
+    VT = VT[:s.size]
+    pcov = np.dot(VT.T / s**2, VT)
+    if np.isnan(pcov).any() or m <= n:
+        return np.full((n, n), np.inf)
+    return pcov * (2 * cost / (m - n))
+
+
 def fit_eq_4443(angle_deg, power_w, trial, group, *, form: str = "multiplicative",
                 min_trials_for_fatigue: int = 3, centre: float | None = None, start=None,
                 tol: float = 1e-10, cluster=None, count_from: str = "sweep"):
@@ -178,41 +289,23 @@ def fit_eq_4443(angle_deg, power_w, trial, group, *, form: str = "multiplicative
     y = np.asarray(power_w, dtype=float)
     labels, gidx = np.unique(np.asarray(group).astype(str), return_inverse=True)
     G = labels.size
-    # trials counted from each subject-day's first trial of the sweep (see the module notes)
-    t = np.asarray(trial, dtype=float)
-    first = np.full(G, np.inf)
-    np.minimum.at(first, gidx, t)
-    if count_from == "sweep":
-        t = t - first[gidx]
-    counts = np.bincount(gidx, minlength=G)
-    fatigue = np.flatnonzero(counts >= max(int(min_trials_for_fatigue), 2))
-    x0 = float(x.mean())
-    u = x - x0
-    model = _Model(u, t, gidx, G, fatigue, form)
+    setup = _setup(x, y, np.asarray(trial, dtype=float), labels, gidx, form=form,
+                   min_trials_for_fatigue=min_trials_for_fatigue, count_from=count_from)
+    if isinstance(setup, str):
+        return {"error": setup}
+    model, x0, fatigue, t, counts = setup
     n = y.size
-    if np.unique(np.round(x, 6)).size < 3:
-        return {"error": f"{np.unique(np.round(x, 6)).size} distinct angle(s): a quadratic needs 3"}
-    if n <= model.p:
-        return {"error": f"{n} trials for {model.p} parameters (2 shared + {G} c_i + "
-                         f"{fatigue.size} d_i): no residual degrees of freedom"}
-    p0 = model.start(y)
-    if start is not None:
-        a0, b0, c_of, d_of = start
-        al0 = a0 + 2.0 * b0 * x0
-        c0 = np.array([c_of.get(lab, math.nan) for lab in labels]) + al0 * x0 - b0 * x0**2
-        d0 = np.array([d_of.get(lab, math.nan) for lab in labels])
-        warm = np.r_[al0, b0, c0, d0[fatigue]]
-        if np.all(np.isfinite(warm)):
-            p0 = warm
+    p0 = _warm_start(start, labels, x0, fatigue) if start is not None else None
+    if p0 is None:
+        p0 = model.start(y)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:
-            popt, pcov = optimize.curve_fit(model, np.arange(n), y, p0=p0, jac=model.jac,
-                                            method="trf", x_scale="jac", ftol=tol,
-                                            xtol=tol, gtol=tol, max_nfev=2000)
-        except (RuntimeError, ValueError, np.linalg.LinAlgError) as exc:
+            popt, J, cost = _solve(model, y, p0, tol)
+            pcov = _covariance(J, cost)
+        except FitFailed as exc:
             return {"error": f"fit failed: {exc}"}
-    resid = y - model(None, *popt)
+    resid = y - model.value(popt)
     rss = float(resid @ resid)
     dof = n - model.p
     alpha, beta, c, d = model.split(popt)
@@ -261,6 +354,8 @@ def peak_and_errors(a: float, b: float, cov_ab: np.ndarray, dof: int, confidence
     peak = -a / (2.0 * b)
     g = np.array([-1.0 / (2.0 * b), a / (2.0 * b * b)])
     se = float(math.sqrt(max(g @ cov_ab @ g, 0.0)))
+    from scipy import stats     # (imported when first needed: it is slow to import)
+
     tq = float(stats.t.ppf(0.5 + confidence / 2.0, dof)) if dof > 0 else math.nan
     return out | {"peak_deg": peak, "error_a_deg": abs(g[0]) * se_a,
                   "error_b_deg": abs(g[1]) * se_b, "se_delta_deg": se,
@@ -271,46 +366,114 @@ def bootstrap_peak(frame: pd.DataFrame, fit: dict, *, form: str, min_trials_for_
                    n_resamples: int, seed: int, confidence: float, count_from: str = "sweep"
                    ) -> dict:
     """Percentile bootstrap of the peak over subjects (``frame``: angle, power, trial, group,
-    subject columns of the regression)."""
-    subjects = np.array(sorted(frame["subject"].astype(str).unique()))
+    subject columns of the regression).
+
+    Each resample draws ``len(subjects)`` subjects with replacement (``rng.choice``, seeded),
+    sorted; every copy of a subject-day is its own group (``"S01/1#0"``, ``"S01/1#1"``, …) and
+    the fit is :func:`fit_eq_4443`'s, warm-started from ``fit`` with ``tol=1e-9`` — the same
+    numbers, assembled here from arrays instead of a data frame per resample. Resamples with
+    the same subjects share one fit."""
+    subj = frame["subject"].astype(str).to_numpy()
+    subjects = np.array(sorted(np.unique(subj)))
     if subjects.size < MIN_BOOTSTRAP_SUBJECTS or n_resamples <= 0:
         return {"boot_n": 0, "boot_no_max": 0}
     rng = np.random.default_rng(seed)
-    by_subject = {s: frame[frame["subject"].astype(str) == s] for s in subjects}
-    c_of = dict(zip(fit["labels"], fit["c"]))
-    d_of = dict(zip(fit["labels"], fit["d"]))
+    # rng.choice(subjects, size, replace=True) per resample is rng.integers(0, k, size): one
+    # draw of all of them gives the same numbers in the same order
+    picks = np.sort(rng.integers(0, subjects.size, size=(int(n_resamples), subjects.size)),
+                    axis=1)
+    boot = _Resampler(frame, subj, subjects, fit, form=form,
+                      min_trials_for_fatigue=min_trials_for_fatigue, count_from=count_from)
     peaks, no_max = [], 0
     cache: dict = {}
-    for _ in range(int(n_resamples)):
-        pick = np.sort(rng.choice(subjects, size=subjects.size, replace=True))
-        key = tuple(pick)
-        if key in cache:                 # the fit depends only on which subjects, not the order
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for pick in picks.tolist():
+            key = tuple(pick)            # the fit depends only on which subjects, not the order
+            if key not in cache:
+                cache[key] = boot.peak(key)
             if cache[key] is None:
                 no_max += 1
             else:
                 peaks.append(cache[key])
-            continue
-        parts = [by_subject[s].assign(group=by_subject[s]["group"].astype(str) + f"#{j}")
-                 for j, s in enumerate(pick)]
-        d = pd.concat(parts, ignore_index=True)
-        labs = d["group"].unique()
-        start = (fit["a"], fit["b"], {g: c_of[g.rsplit("#", 1)[0]] for g in labs},
-                 {g: d_of[g.rsplit("#", 1)[0]] for g in labs})
-        res = fit_eq_4443(d["angle_deg"], d["power_w"], d["trial"], d["group"], form=form,
-                          min_trials_for_fatigue=min_trials_for_fatigue, centre=fit["centre"],
-                          start=start, tol=1e-9, count_from=count_from)
-        if "error" in res or not res["b"] < 0:
-            cache[key] = None
-            no_max += 1
-            continue
-        cache[key] = -res["a"] / (2 * res["b"])
-        peaks.append(cache[key])
     out = {"boot_n": len(peaks), "boot_no_max": no_max}
     if len(peaks) >= 10:
         lo, hi = np.quantile(peaks, [0.5 - confidence / 2, 0.5 + confidence / 2])
         out.update(boot_ci_low_deg=float(lo), boot_ci_high_deg=float(hi),
                    boot_se_deg=float(np.std(peaks, ddof=1)))
     return out
+
+
+class _Resampler:
+    """The regression of one bootstrap resample as :func:`fit_eq_4443` would set it up from the
+    concatenated subjects' rows, from per-subject arrays computed once."""
+
+    def __init__(self, frame, subj, subjects, fit, *, form, min_trials_for_fatigue, count_from):
+        self.fit, self.form, self.min_trials = fit, form, min_trials_for_fatigue
+        # element by element, so the same as on each resample: the angles unwrapped about the
+        # full fit's centre, and each copy of a subject-day (one subject's rows of one group)
+        # has its trials counted from its first
+        x = unwrap_deg(frame["angle_deg"], fit["centre"])[0]
+        y = np.asarray(frame["power_w"], dtype=float)
+        t = np.asarray(frame["trial"], dtype=float).copy()
+        names, g = np.unique(frame["group"].astype(str).to_numpy(), return_inverse=True)
+        index_of = {str(lab): k for k, lab in enumerate(fit["labels"])}
+        fit_index = np.array([index_of[str(nm)] for nm in names])
+        self.rows, self.local, self.groups, self.counts, self.fit_k = [], [], [], [], []
+        self.distinct = []
+        for s in subjects:
+            rows = np.flatnonzero(subj == s)
+            own, local = np.unique(g[rows], return_inverse=True)
+            if count_from == "sweep":
+                first = np.full(own.size, np.inf)
+                np.minimum.at(first, local, t[rows])
+                t[rows] = t[rows] - first[local]
+            self.rows.append(rows)
+            self.local.append(local)
+            self.groups.append([str(names[k]) for k in own])
+            self.counts.append(np.bincount(local, minlength=own.size))
+            self.fit_k.append(fit_index[own])
+            self.distinct.append(np.unique(np.round(x[rows], 6)))
+        self.x, self.y, self.t = x, y, t
+
+    def peak(self, pick: tuple) -> float | None:
+        """−a/(2b) of the resample of subjects ``pick`` (sorted), or None: no maximum or no
+        fit."""
+        # the copies' labels "<subject-day>#<position>" in np.unique's (sorted) order
+        labs = [(f"{name}#{j}", j, k) for j, s in enumerate(pick)
+                for k, name in enumerate(self.groups[s])]
+        order = sorted(range(len(labs)), key=lambda i: labs[i][0])
+        rank = np.empty(len(labs), dtype=np.int64)
+        rank[order] = np.arange(len(labs))
+        offsets = np.cumsum([0] + [len(self.groups[s]) for s in pick])
+        rows = np.concatenate([self.rows[s] for s in pick])
+        gidx = np.concatenate([rank[offsets[j] + self.local[s]] for j, s in enumerate(pick)])
+        counts = np.concatenate([self.counts[s] for s in pick])[order]
+        fit_k = np.concatenate([self.fit_k[s] for s in pick])[order]
+        distinct = max(v.size for v in (self.distinct[s] for s in pick))
+        if distinct < 3:
+            distinct = np.unique(np.concatenate([self.distinct[s] for s in pick])).size
+        x, y = self.x[rows], self.y[rows]
+        setup = _model_of(x, y, self.t[rows], gidx, counts, form=self.form,
+                          min_trials_for_fatigue=self.min_trials, distinct=distinct)
+        if isinstance(setup, str):
+            return None
+        model, x0, fatigue = setup
+        fit = self.fit
+        p0 = _centred_start(fit["a"], fit["b"], fit["c"][fit_k], fit["d"][fit_k], x0, fatigue)
+        if p0 is None:
+            p0 = model.start(y)
+        try:
+            popt, J, _ = _solve(model, y, p0, 1e-9)
+        except FitFailed:
+            return None
+        if not np.isfinite(J).all():     # curve_fit's covariance would fail
+            return None
+        M = np.array([[1.0, -2.0 * x0], [0.0, 1.0]])
+        a, b = (float(v) for v in M @ np.array([popt[0], popt[1]]))
+        if not b < 0:
+            return None
+        return -a / (2 * b)
 
 
 def _base_columns(frame: pd.DataFrame, *, muscle: str, sweep: str, scope: str,
@@ -372,17 +535,28 @@ def _peak_row(base: dict, fit: dict, pk: dict, df_inf: int, interval: str) -> di
     return row
 
 
+def _first_by_group(values: pd.Series, gidx: np.ndarray, n_groups: int) -> list:
+    """Each group's first non-missing value (``groupby(...).first()``), NaN if it has none."""
+    v = values.to_numpy(dtype=object)
+    have = np.flatnonzero(values.notna().to_numpy())
+    out = [math.nan] * n_groups
+    groups, first = np.unique(gidx[have], return_index=True)
+    for k, i in zip(groups.tolist(), have[first].tolist()):
+        out[k] = v[i]
+    return out
+
+
 def _term_rows(frame: pd.DataFrame, fit: dict, *, muscle: str, sweep: str,
                scope: str) -> list[dict]:
     """One row per subject-day: its c_i and d_i of Eq. 4.4.4.3 with their standard errors."""
     terms = []
-    subj_of = frame.groupby(frame["group"].astype(str))["subject"].first()
-    sess_of = frame.groupby(frame["group"].astype(str))["session"].first() \
+    subj_of = _first_by_group(frame["subject"], fit["gidx"], fit["labels"].size)
+    sess_of = _first_by_group(frame["session"], fit["gidx"], fit["labels"].size) \
         if "session" in frame.columns else None
     for k, lab in enumerate(fit["labels"]):
         terms.append({"muscle": muscle, "sweep": sweep, "scope": scope, "group": lab,
-                      "subject": subj_of.get(lab, ""),
-                      "session": sess_of.get(lab, "") if sess_of is not None else "",
+                      "subject": subj_of[k],
+                      "session": sess_of[k] if sess_of is not None else "",
                       "n_trials": int(fit["counts"][k]), "c_w": float(fit["c"][k]),
                       "se_c_w": float(fit["se_c"][k]), "d_per_trial": float(fit["d"][k]),
                       "se_d_per_trial": float(fit["se_d"][k]),
@@ -412,6 +586,35 @@ def _point_rows(frame: pd.DataFrame, fit: dict, *, muscle: str, sweep: str,
         "fitted_w": fit["fitted"], "adjusted_w": adjusted})
 
 
+def _regress(frame: pd.DataFrame, *, muscle: str, sweep: str, scope: str, group_label: str,
+             form: str, angle_source: str, min_trials_for_fatigue: int, confidence: float,
+             bootstrap: int, seed: int, centre: float | None, count_from: str
+             ) -> tuple[dict, dict | None]:
+    """The peak row of :func:`peak_regression` and the fit (None when there is none)."""
+    base = _base_columns(frame, muscle=muscle, sweep=sweep, scope=scope,
+                         group_label=group_label, form=form, angle_source=angle_source,
+                         confidence=confidence)
+    pooled = scope == "pooled"
+    if len(frame) == 0:
+        return _empty_row(**base, status="no data", message="no included trials"), None
+    fit = fit_eq_4443(frame["angle_deg"], frame["power_w"], frame["trial"], frame["group"],
+                      form=form, min_trials_for_fatigue=min_trials_for_fatigue, centre=centre,
+                      cluster=frame["subject"] if pooled else None, count_from=count_from)
+    if "error" in fit:
+        x, ctr = unwrap_deg(frame["angle_deg"], centre)
+        return _empty_row(**base, status="not estimable", message=fit["error"],
+                          angle_min_deg=float(x.min()), angle_max_deg=float(x.max()),
+                          unwrap_centre_deg=ctr), None
+    pk, df_inf, interval = _peak_interval(fit, base, pooled, confidence)
+    row = _peak_row(base, fit, pk, df_inf, interval)
+    if np.isfinite(row["peak_deg"]) and bootstrap and scope == "pooled":
+        row.update(bootstrap_peak(frame, fit, form=form,
+                                  min_trials_for_fatigue=min_trials_for_fatigue,
+                                  n_resamples=bootstrap, seed=seed, confidence=confidence,
+                                  count_from=count_from))
+    return row, fit
+
+
 def peak_regression(frame: pd.DataFrame, *, muscle: str, sweep: str, scope: str = "pooled",
                     group_label: str = "all", form: str = "multiplicative",
                     angle_source: str = "measured", min_trials_for_fatigue: int = 3,
@@ -424,27 +627,23 @@ def peak_regression(frame: pd.DataFrame, *, muscle: str, sweep: str, scope: str 
     Returns the peak row (:data:`PEAK_COLUMNS`), the per-subject-day terms and the points with
     the fitted and adjusted power. A fit with b ≥ 0 is reported as "no maximum", never as a peak.
     """
-    base = _base_columns(frame, muscle=muscle, sweep=sweep, scope=scope,
-                         group_label=group_label, form=form, angle_source=angle_source,
-                         confidence=confidence)
-    pooled = scope == "pooled"
-    if len(frame) == 0:
-        return _empty_row(**base, status="no data", message="no included trials"), [], \
-            pd.DataFrame(columns=POINT_COLUMNS)
-    fit = fit_eq_4443(frame["angle_deg"], frame["power_w"], frame["trial"], frame["group"],
-                      form=form, min_trials_for_fatigue=min_trials_for_fatigue, centre=centre,
-                      cluster=frame["subject"] if pooled else None, count_from=count_from)
-    if "error" in fit:
-        x, ctr = unwrap_deg(frame["angle_deg"], centre)
-        return _empty_row(**base, status="not estimable", message=fit["error"],
-                          angle_min_deg=float(x.min()), angle_max_deg=float(x.max()),
-                          unwrap_centre_deg=ctr), [], pd.DataFrame(columns=POINT_COLUMNS)
-    pk, df_inf, interval = _peak_interval(fit, base, pooled, confidence)
-    row = _peak_row(base, fit, pk, df_inf, interval)
-    if np.isfinite(row["peak_deg"]) and bootstrap and scope == "pooled":
-        row.update(bootstrap_peak(frame.assign(angle_deg=frame["angle_deg"]), fit, form=form,
-                                  min_trials_for_fatigue=min_trials_for_fatigue,
-                                  n_resamples=bootstrap, seed=seed, confidence=confidence,
-                                  count_from=count_from))
+    row, fit = _regress(frame, muscle=muscle, sweep=sweep, scope=scope, group_label=group_label,
+                        form=form, angle_source=angle_source,
+                        min_trials_for_fatigue=min_trials_for_fatigue, confidence=confidence,
+                        bootstrap=bootstrap, seed=seed, centre=centre, count_from=count_from)
+    if fit is None:
+        return row, [], pd.DataFrame(columns=POINT_COLUMNS)
     terms = _term_rows(frame, fit, muscle=muscle, sweep=sweep, scope=scope)
     return row, terms, _point_rows(frame, fit, muscle=muscle, sweep=sweep, form=form)
+
+
+def peak_row(frame: pd.DataFrame, *, muscle: str, sweep: str, scope: str = "pooled",
+             group_label: str = "all", form: str = "multiplicative",
+             angle_source: str = "measured", min_trials_for_fatigue: int = 3,
+             confidence: float = 0.95, bootstrap: int = 0, seed: int = 0,
+             centre: float | None = None, count_from: str = "sweep") -> dict:
+    """The peak row of :func:`peak_regression` alone (no terms or points are built)."""
+    return _regress(frame, muscle=muscle, sweep=sweep, scope=scope, group_label=group_label,
+                    form=form, angle_source=angle_source,
+                    min_trials_for_fatigue=min_trials_for_fatigue, confidence=confidence,
+                    bootstrap=bootstrap, seed=seed, centre=centre, count_from=count_from)[0]

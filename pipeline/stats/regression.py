@@ -31,8 +31,6 @@ import math
 
 import numpy as np
 import pandas as pd
-import statsmodels.api as sm
-from scipy import stats
 
 from ..inference import MIN_RESIDUAL_DF, SUBJECT, f_report, spread_is_noise, t_report
 
@@ -52,8 +50,15 @@ THESIS_NOTE = ("as in the thesis: trials as independent observations, so p is op
 
 
 def _fit(y: np.ndarray, X, groups: np.ndarray | None):
-    """OLS; cluster-robust by ``groups`` with t(G − 1) inference when given."""
-    X = sm.add_constant(X, has_constant="add") if X is not None else np.ones((y.size, 1))
+    """OLS of ``y`` on a constant and the columns of the data frame ``X`` (or the constant
+    alone); cluster-robust by ``groups`` with t(G − 1) inference when given. The results'
+    parameters are in that order (constant first), as arrays."""
+    import statsmodels.api as sm
+
+    # the design statsmodels makes of sm.add_constant(X) (a column-major array), without the
+    # data frame: the same numbers and layout, so the same fit
+    X = np.asfortranarray(np.column_stack((np.ones(len(X)), X.to_numpy(float)))) \
+        if X is not None else np.ones((y.size, 1))
     model = sm.OLS(y, X)
     if groups is None:
         return model.fit()
@@ -70,7 +75,8 @@ def _complete_observations(data: pd.DataFrame, dv: str, predictors, form: str,
     """The complete observations, each one's subject index and the number of units."""
     cols = [dv, *predictors] + ([subject] if form == "subject" else [])
     d = data[cols].copy()
-    d[[dv, *predictors]] = d[[dv, *predictors]].apply(pd.to_numeric, errors="coerce")
+    for c in (dv, *predictors):
+        d[c] = pd.to_numeric(d[c], errors="coerce")
     d = d.dropna().reset_index(drop=True)
     groups = pd.factorize(d[subject].astype(str), sort=True)[0] if form == "subject" else None
     n_units = int(np.unique(groups).size) if groups is not None else len(d)
@@ -138,10 +144,11 @@ def _step_forward(d: pd.DataFrame, y: np.ndarray, dv: str, groups, base: dict, e
         if spread_is_noise(fit.resid, y):
             return steps, entered, (f"{' + '.join(cand)} fit {dv} exactly (the residual SD is "
                                     "at rounding noise): no test has an error term")
-        coef, se, pv = float(fit.params[p]), float(fit.bse[p]), float(fit.pvalues[p])
-        row.update(coef=coef, se=se, t=float(fit.tvalues[p]), df=_df(fit), p=pv,
+        j = len(cand)                    # p's parameter (after the constant and `entered`)
+        coef, se, pv = float(fit.params[j]), float(fit.bse[j]), float(fit.pvalues[j])
+        row.update(coef=coef, se=se, t=float(fit.tvalues[j]), df=_df(fit), p=pv,
                    r2=float(fit.rsquared), r2_change=float(fit.rsquared - r2_prev),
-                   f_change=float(fit.tvalues[p]) ** 2, p_f_change=pv)
+                   f_change=float(fit.tvalues[j]) ** 2, p_f_change=pv)
         if np.isfinite(pv) and pv < entry_p:
             row["note"] = f"entered (p < {entry_p:g})"
             row["entered"] = True
@@ -167,6 +174,8 @@ def _final_model(y: np.ndarray, d: pd.DataFrame, entered: list[str], groups, bas
     F = float(np.squeeze(final.fvalue)) if entered else math.nan
     # from F and the inference df explicitly: statsmodels' f_pvalue uses N − K unless fvalue,
     # which sets the cluster-robust df, was read first
+    from scipy import stats
+
     p_F = float(stats.f.sf(F, float(final.df_model), df_inf)) if entered else math.nan
     model = []
     for j, term in enumerate(["const", *entered]):

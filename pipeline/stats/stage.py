@@ -37,7 +37,7 @@ from ..runner import Context
 from ..tables import write_json
 from . import agreement as agr
 from .anova import ANOVA_COLUMNS, CONTRAST_COLUMNS, EXCLUSION_COLUMNS, contrasts, rm_anova
-from .peaks import PEAK_COLUMNS, POINT_COLUMNS, TERM_COLUMNS, peak_regression
+from .peaks import PEAK_COLUMNS, POINT_COLUMNS, TERM_COLUMNS, peak_regression, peak_row
 from .regression import FORMS, MODEL_COLUMNS, PREDICTORS, STEP_COLUMNS, forward_stepwise
 from .settings import StatsSettings, from_study
 
@@ -265,7 +265,7 @@ def peak_angles(tables, s: StatsSettings, qa: list):
                                 "at 0"))
             centre = row["unwrap_centre_deg"]
             for group, g in data.groupby("group", sort=True):
-                r, tm2, _ = peak_regression(
+                r = peak_row(
                     g, muscle=muscle, sweep=sweep, scope="subject_day", group_label=group,
                     form=s.fatigue_form, angle_source=s.angle_source,
                     min_trials_for_fatigue=s.min_trials_for_fatigue, confidence=s.confidence,
