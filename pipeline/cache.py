@@ -154,10 +154,11 @@ class Cache:
     def _path(self, key: str) -> Path:
         return self.folder / key[:2] / f"{key}.pkl"
 
-    def get(self, key: str, kind: str = "unit"):
-        """The stored result, or ``None`` (a miss; also for a damaged entry)."""
+    def get(self, key: str, kind: str | None = "unit"):
+        """The stored result, or ``None`` (a miss; also for a damaged entry); counted in
+        :attr:`stats` under ``kind`` (``None``: not counted)."""
         if not self.enabled or self._foreign():
-            self.stats.count(kind, False)
+            self._count(kind, False)
             return None
         path = self._path(key)
         try:
@@ -166,10 +167,14 @@ class Cache:
             os.utime(path)                  # least recently used = oldest modification time
         except (OSError, EOFError, pickle.UnpicklingError, AttributeError, ImportError,
                 IndexError, TypeError, ValueError):
-            self.stats.count(kind, False)
+            self._count(kind, False)
             return None
-        self.stats.count(kind, True)
+        self._count(kind, True)
         return value
+
+    def _count(self, kind: str | None, hit: bool) -> None:
+        if kind is not None:
+            self.stats.count(kind, hit)
 
     def put(self, key: str, value) -> None:
         """Store ``value`` under ``key`` atomically; a cache that cannot be written is skipped
