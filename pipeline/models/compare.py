@@ -98,6 +98,16 @@ MIN_ANGLES, MIN_VELOCITIES = 3, 2
 #: revolutions simulated per cycling trial; the first is discarded as the transient (003 §4.2.2).
 #: Keeping one revolution or two changes r and RMS on the bundled study by < 1e-5 (measured).
 CYCLING_REVOLUTIONS = 2
+#: tolerances of the batched crank-torque solve (cycling.crank_torque_profiles): crank torque
+#: within 3e-5 N·m of the Radau rtol-1e-10 reference on the full-scale study (50 trials checked);
+#: rtol 1e-6 gave up to 1.5e-3 N·m, and one trial alone at rtol 1e-6 up to 0.2 N·m
+CYCLING_RTOL, CYCLING_ATOL = 1e-7, 1e-10
+#: units (muscle–tendon units of the simulated trials) per batch of crank-torque simulations,
+#: the batches being what map_fn runs: larger batches cost less per trial (numpy's per-call
+#: cost is shared; batches per subject, ~250 units, took 2× the CPU time of one batch of 1,600
+#: and 800-unit halves the same), and a split fixed by the trials alone keeps the result
+#: independent of how the batches run
+CYCLING_CHUNK_UNITS = 800
 
 
 # ---------------------------------------------------------------------------------------------
@@ -349,8 +359,28 @@ def _parameter_rows(subject, variant, p: QuadricepsParams, fits: dict | None = N
     return rows
 
 
+def _fit_task(task: tuple):
+    """One independent unit of the model stage's work, for ``map_fn`` (top-level, picklable
+    argument and result): ``("fit", d_iso, d_kin, base)`` → :func:`fit_subject`'s result;
+    ``("interaction", iso, kin, base, n_starts)`` → :func:`interaction_tables`."""
+    if task[0] == "fit":
+        return fit_subject(*task[1:])
+    if task[0] == "interaction":
+        return interaction_tables(*task[1:])
+    raise ValueError(f"unknown task {task[0]!r}")
+
+
+def _biodex_groups(iso: pd.DataFrame, kin: pd.DataFrame, pooled: bool) -> list[tuple]:
+    """``(subject, isometric rows, isokinetic rows)`` per subject (sorted), then the pooled data."""
+    subjects = sorted(set(iso["subject"]) | set(kin["subject"]))
+    groups = [(s, iso[iso["subject"] == s], kin[kin["subject"] == s]) for s in subjects]
+    if pooled and len(subjects) > 1:
+        groups.append((POOLED, iso, kin))
+    return groups
+
+
 def compare_biodex(iso: pd.DataFrame, kin: pd.DataFrame, base: QuadricepsParams | None = None,
-                   pooled: bool = True) -> dict:
+                   pooled: bool = True, map_fn=None, results: list | None = None) -> dict:
     """Per subject (and, with ``pooled``, the pooled fit): fits with their verdicts, predictions
     at the measured points, RMS errors, and the literature-vs-fitted tests over subjects.
 
@@ -358,16 +388,21 @@ def compare_biodex(iso: pd.DataFrame, kin: pd.DataFrame, base: QuadricepsParams 
     :class:`QuadricepsParams` for the subjects (and pooled fit) whose fits all passed — the only
     fitted models used downstream — and ``"verdicts"``: subject → curve → (status, reason,
     method).
+
+    The fits of each subject (and the pooled fit) are independent: they are submitted as
+    :func:`_fit_task` items ``("fit", d_iso, d_kin, base)`` through ``map_fn(fn, items)``
+    (default: in order, in this process) and their results taken in input order. ``results``:
+    those results already computed (:func:`compare_all` submits them together with the
+    interaction experiment).
     """
     lit = base or QuadricepsParams()
     preds, params, summary, fitted, verdicts = [], [], [], {}, {}
     per_curve: dict[str, list] = {"torque_angle": [], "torque_velocity": []}
-    subjects = sorted(set(iso["subject"]) | set(kin["subject"]))
-    groups = [(s, iso[iso["subject"] == s], kin[kin["subject"] == s]) for s in subjects]
-    if pooled and len(subjects) > 1:
-        groups.append((POOLED, iso, kin))
-    for subject, d_iso, d_kin in groups:
-        p, fits, strength = fit_subject(d_iso, d_kin, lit)
+    groups = _biodex_groups(iso, kin, pooled)
+    if results is None:
+        results = (map_fn or _serial_map)(_fit_task,
+                                          [("fit", d_iso, d_kin, lit) for _, d_iso, d_kin in groups])
+    for (subject, d_iso, d_kin), (p, fits, strength) in zip(groups, list(results)):
         if subject == POOLED:
             # pooled strength is not one subject's: keep the fitted shape, literature strength
             p = p.with_strength(lit.strength_n)
@@ -427,9 +462,48 @@ def _cycling_params(quad: QuadricepsParams | None, base: CyclingParams) -> Cycli
     return replace(base, muscles=replace(base.muscles, quadriceps=quad))
 
 
+def _serial_map(fn, items):
+    """The default ``map_fn``: ``fn`` over ``items`` in order, in this process."""
+    return [fn(x) for x in items]
+
+
+def _cycling_chunk(jobs: tuple) -> np.ndarray:
+    """One chunk of crank-torque simulations (:func:`cycling.crank_torque_profiles`): ``jobs`` a
+    tuple of ``(geometry, stimulation, params)``; returns the (n_jobs, bins) torques. Top-level
+    and picklable in and out, for ``map_fn``."""
+    return C.crank_torque_profiles(jobs, CYCLING_RTOL, CYCLING_ATOL)[1]
+
+
+def _cycling_chunks(jobs: list) -> list[list[int]]:
+    """The simulations split into consecutive runs (in trial order) of about equal numbers of
+    units, about :data:`CYCLING_CHUNK_UNITS` each (at least one run). A split fixed by the
+    trials, so a trial's profile (which depends, within the solver's tolerance, on the trials
+    sharing its batch's steps) does not depend on how the runs are executed."""
+    if not jobs:
+        return []
+    units = np.array([sum(2 if g == "quadriceps" else 1 for g in stim) for _, stim, _ in jobs], float)
+    n = max(1, int(round(units.sum() / CYCLING_CHUNK_UNITS)))
+    edges = np.searchsorted(np.cumsum(units), units.sum() * np.arange(1, n) / n)
+    return [c.tolist() for c in np.split(np.arange(len(jobs)), edges) if c.size]
+
+
+def _reach_problem(geom, params: CyclingParams) -> str:
+    """Why the pedal is out of reach of this leg (the message the simulation would raise), or ""."""
+    omega = params.rpm * 6.0
+    per_rev = int(round(360.0 / params.bin_deg))
+    for crank in (np.arange(C.HERMITE_POINTS) * 360.0 / C.HERMITE_POINTS,
+                  np.mod(omega * np.linspace(0.0, params.n_revolutions * 360.0 / omega,
+                                             params.n_revolutions * per_rev + 1), 360.0)):
+        try:
+            C.leg_kinematics(geom, crank, params.trunk_recline_deg)
+        except ValueError as exc:
+            return str(exc)
+    return ""
+
+
 def compare_cycling(profiles: pd.DataFrame | None, subjects: pd.DataFrame,
                     fitted: dict | None = None, base: CyclingParams | None = None,
-                    n_revolutions: int = CYCLING_REVOLUTIONS) -> dict:
+                    n_revolutions: int = CYCLING_REVOLUTIONS, map_fn=None) -> dict:
     """Model crank-torque profile of every active cycling trial beside the measured one.
 
     ``fitted``: subject → fitted quadriceps (from :func:`compare_biodex`); quadriceps trials of
@@ -437,7 +511,15 @@ def compare_cycling(profiles: pd.DataFrame | None, subjects: pd.DataFrame,
     gluteals have no Biodex data to fit). Trials without muscle/firing angles, with a muscle the
     model lacks, or whose geometry puts the pedal out of reach are skipped and listed in
     ``"skipped"`` (trial_id, reason). Returns ``{"profiles", "agreement", "skipped"}``.
+
+    Identical settings are simulated once. The simulations are solved in batches of about
+    :data:`CYCLING_CHUNK_UNITS` units (:func:`cycling.crank_torque_profiles`;
+    :func:`_cycling_chunks` fixes them from the trials alone), submitted as
+    :func:`_cycling_chunk` items through ``map_fn(fn, items)`` (default: in order, in this
+    process) and combined in chunk order, so the tables do not depend on how ``map_fn`` runs
+    them.
     """
+    map_fn = map_fn or _serial_map
     base = replace(base or CyclingParams(), n_revolutions=n_revolutions,
                    discard_revolutions=min(1, n_revolutions - 1))
     fitted = fitted or {}
@@ -447,51 +529,77 @@ def compare_cycling(profiles: pd.DataFrame | None, subjects: pd.DataFrame,
     need = {"trial_id", "subject", "angle_deg", "net_torque_nm", "muscle", "onset_deg", "offset_deg"}
     if profiles is None or profiles.empty or not need <= set(profiles.columns):
         return empty
-    cache: dict = {}
-    prof_parts, agree, skipped = [], [], []
     cols = {c: profiles[c].to_numpy() for c in
             ["trial_id", "subject", "session", "trial", "angle_deg", "net_torque_nm", "muscle",
              "onset_deg", "offset_deg", "hip_x_m", "hip_y_m"] if c in profiles.columns}
+    # pass 1: what each trial needs simulated (identical settings once)
+    geoms: dict = {}
+    reach: dict = {}
+    sims: dict = {}                     # key → job index
+    jobs: list = []
+    plan, skipped = [], []
     for trial_id, rows in sorted(profiles.groupby("trial_id", sort=True).indices.items()):
-        k0 = rows[0]
-        first = {c: v[k0] for c, v in cols.items()}
+        first = {c: v[rows[0]] for c, v in cols.items()}
         muscle = first["muscle"]
         onset, offset = first["onset_deg"], first["offset_deg"]
         if not isinstance(muscle, str) or muscle not in C.MUSCLE_GROUPS or pd.isna(onset) or pd.isna(offset):
             skipped.append({"trial_id": trial_id, "reason": f"no modelled muscle/firing angles ({muscle!r})"})
             continue
-        try:
-            geom = C.geometry_from_subjects(subjects, first["subject"], first)
-        except KeyError as exc:
-            skipped.append({"trial_id": trial_id, "reason": str(exc)})
+        gkey = (first["subject"],) + tuple(
+            None if k not in first or first[k] in ("", None) or pd.isna(first[k]) else float(first[k])
+            for k in ("hip_x_m", "hip_y_m"))
+        if gkey not in geoms:
+            try:
+                geoms[gkey] = C.geometry_from_subjects(subjects, first["subject"], first)
+            except KeyError as exc:
+                geoms[gkey] = exc
+        geom = geoms[gkey]
+        if isinstance(geom, KeyError):
+            skipped.append({"trial_id": trial_id, "reason": str(geom)})
             continue
         stim = {muscle: (float(onset), float(offset))}
         variants = {"literature": None}
         if muscle == "quadriceps" and first["subject"] in fitted:
             variants["fitted"] = fitted[first["subject"]]
-        model = {}
-        try:
-            for name, quad in variants.items():
-                key = (geom, muscle, stim[muscle], name, first["subject"] if quad is not None else None)
-                if key not in cache:
-                    prof = C.crank_torque_profile(geom, stim, _cycling_params(quad, base))
-                    cache[key] = dict(zip(prof["crank_angle_deg"].to_numpy(), prof["crank_torque_nm"].to_numpy()))
-                model[name] = cache[key]
-        except ValueError as exc:
-            skipped.append({"trial_id": trial_id, "reason": str(exc)})
+        if geom not in reach:
+            reach[geom] = _reach_problem(geom, base)
+        if reach[geom]:
+            skipped.append({"trial_id": trial_id, "reason": reach[geom]})
             continue
+        keys = {}
+        for name, quad in variants.items():
+            key = (geom, muscle, stim[muscle], name, first["subject"] if quad is not None else None)
+            if key not in sims:
+                sims[key] = len(jobs)
+                jobs.append((geom, stim, _cycling_params(quad, base)))
+            keys[name] = key
+        plan.append((trial_id, rows, first, muscle, stim, keys))
+    # the simulations, one chunk per subject
+    chunks = _cycling_chunks(jobs)
+    torque = np.empty((len(jobs), int(round(360.0 / base.bin_deg))))
+    for idx, res in zip(chunks, map_fn(_cycling_chunk, [tuple(jobs[j] for j in idx) for idx in chunks])):
+        torque[idx] = res
+    bins = np.arange(torque.shape[1]) * base.bin_deg
+    # pass 2: the tables
+    prof_parts, agree = [], []
+    for trial_id, rows, first, muscle, stim, keys in plan:
         order = rows[np.argsort(cols["angle_deg"][rows], kind="stable")]
         ang = cols["angle_deg"][order].astype(float)
         meas = cols["net_torque_nm"][order].astype(float)
-        keys = {k: first[k] for k in ("trial_id", "subject", "session", "trial") if k in first}
-        frame = {**keys, "muscle": muscle, "onset_deg": stim[muscle][0], "offset_deg": stim[muscle][1],
+        where = np.searchsorted(bins, ang)
+        hit = (where < bins.size) & (bins[np.minimum(where, bins.size - 1)] == ang)
+        keys_ = {k: first[k] for k in ("trial_id", "subject", "session", "trial") if k in first}
+        frame = {**keys_, "muscle": muscle, "onset_deg": stim[muscle][0], "offset_deg": stim[muscle][1],
                  "angle_deg": ang, "measured_torque_nm": meas}
-        mods = {name: np.array([m.get(a, np.nan) for a in ang]) for name, m in model.items()}
+        mods = {}
+        for name, key in keys.items():
+            row = torque[sims[key]]
+            mods[name] = np.where(hit, row[np.minimum(where, bins.size - 1)], np.nan)
         for name in ("literature", "fitted"):
             frame[f"{name}_torque_nm"] = mods.get(name, np.full(ang.size, np.nan))
         prof_parts.append(frame)
         for name, mod in mods.items():
-            agree.append({**keys, "muscle": muscle, "onset_deg": stim[muscle][0],
+            agree.append({**keys_, "muscle": muscle, "onset_deg": stim[muscle][0],
                           "offset_deg": stim[muscle][1], "variant": name,
                           **_profile_agreement(ang, meas, mod)})
     return {"profiles": _profile_table(prof_parts) if prof_parts else empty["profiles"],
@@ -603,16 +711,33 @@ def interaction_tables(iso: pd.DataFrame, kin: pd.DataFrame, base: QuadricepsPar
 
 
 def compare_all(tables: dict, subjects: pd.DataFrame, base: QuadricepsParams | None = None,
-                interaction: bool = True, n_starts: int = 4) -> dict[str, pd.DataFrame]:
-    """Everything the ``model`` stage writes, from the earlier stages' tables (see the stage)."""
+                interaction: bool = True, n_starts: int = 4, map_fn=None) -> dict[str, pd.DataFrame]:
+    """Everything the ``model`` stage writes, from the earlier stages' tables (see the stage).
+
+    ``map_fn(fn, items)`` (default: ``[fn(x) for x in items]``) runs the independent work; it is
+    called twice, with top-level functions of one picklable argument: first :func:`_fit_task`
+    over the interaction experiment (``("interaction", iso, kin, base, n_starts)``, when it
+    runs) and every subject's fits (``("fit", d_iso, d_kin, base)``, subjects sorted; then the
+    pooled fit when ``interaction`` is off), then :func:`_cycling_chunk` over the crank-torque
+    simulations in batches (:func:`compare_cycling`, :func:`_cycling_chunks`). Results are
+    taken in input order, so the tables do not depend on how ``map_fn`` runs the items (a
+    process pool's ``map`` will do).
+    """
+    map_fn = map_fn or _serial_map
+    lit = base or QuadricepsParams()
     iso, kin = biodex_inputs(tables.get("biodex_torque_angle"), tables.get("biodex_isokinetic"))
     # the pooled fits are the interaction experiment's first two steps when it runs
-    bio = compare_biodex(iso, kin, base, pooled=not interaction)
-    inter = interaction_tables(iso, kin, base, n_starts) if interaction else \
-        {k: pd.DataFrame() for k in ("steps", "moves", "correlation", "tests")}
+    groups = _biodex_groups(iso, kin, pooled=not interaction)
+    # the interaction experiment (the longest item) first, so a pool starts it first
+    tasks = [("interaction", iso, kin, base, n_starts)] if interaction else []
+    tasks += [("fit", d_iso, d_kin, lit) for _, d_iso, d_kin in groups]
+    done = list(map_fn(_fit_task, tasks))
+    inter = (done.pop(0) if interaction else
+             {k: pd.DataFrame() for k in ("steps", "moves", "correlation", "tests")})
+    bio = compare_biodex(iso, kin, base, pooled=not interaction, results=done)
     # only subjects whose every fit passed (compare_biodex leaves the others out of "fitted")
     quad_fitted = {s: p for s, p in bio["fitted"].items() if s not in (POOLED, OVER_SUBJECTS)}
-    cyc = compare_cycling(tables.get("cycling_profiles"), subjects, quad_fitted)
+    cyc = compare_cycling(tables.get("cycling_profiles"), subjects, quad_fitted, map_fn=map_fn)
     return {
         "model_predictions": bio["predictions"],
         "model_parameters": bio["parameters"],

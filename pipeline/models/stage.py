@@ -104,19 +104,23 @@ def qa_for(out: dict, inputs: dict) -> list[dict]:
 INPUTS = ("biodex_torque_angle", "biodex_isokinetic", "cycling_profiles")
 
 
-def compute(tables: dict, study) -> dict[str, pd.DataFrame]:
+def compute(tables: dict, study, map_fn=None) -> dict[str, pd.DataFrame]:
     """The stage's tables (and ``qa``) from the Biodex and cycling tables in ``tables``; what
-    ``nmes run`` writes and ``nmes model compare`` rewrites."""
+    ``nmes run`` writes and ``nmes model compare`` rewrites. ``map_fn(fn, items)``: runs the
+    independent per-subject work (:func:`.compare.compare_all`; default in order, in this
+    process); the tables do not depend on it."""
     inputs = {n: tables.get(n) for n in INPUTS}
     given = dict(inputs)
     given["cycling_profiles"] = _with_trial_geometry(inputs["cycling_profiles"], study.trials)
-    out = compare_all(given, study.subjects)
+    out = compare_all(given, study.subjects, map_fn=map_fn)
     result = {k: v for k, v in out.items() if not k.startswith("_")}
     result["qa"] = qa_rows(qa_for(out, inputs))
     return result
 
 
 def run(ctx: Context) -> dict[str, pd.DataFrame]:
-    return compute(ctx.tables, ctx.study)
+    """The stage in ``nmes run``: the per-subject fits and the crank-torque batches on the run's
+    executor (:meth:`Context.map_items <pipeline.runner.Context.map_items>`)."""
+    return compute(ctx.tables, ctx.study, ctx.map_items)
 
 

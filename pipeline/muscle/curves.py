@@ -15,7 +15,6 @@ All functions take and return numpy arrays (broadcasting) and are pure.
 from __future__ import annotations
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from .params import HillParams, SarcomereParams
 
@@ -32,22 +31,47 @@ DELP_POINTS = np.array([
     (1.43875, 0.246667), (1.61875, 0.0), (1.62, 0.0), (1.621, 0.0),
 ])
 
-_DELP = CubicSpline(DELP_POINTS[:, 0], DELP_POINTS[:, 1], bc_type="natural")
-_DELP_X = np.ascontiguousarray(_DELP.x)
-_DELP_C = np.ascontiguousarray(_DELP.c)          # (4, n-1): c0 (t^3) … c3 (t^0)
+#: the spline's pieces, built on first use (scipy.interpolate is imported then, not with this
+#: module): see :func:`_delp_parts`
+_DELP_PARTS: dict = {}
 
 
-_DELP_C0, _DELP_C1, _DELP_C2, _DELP_C3 = (np.ascontiguousarray(_DELP_C[k]) for k in range(4))
-_DELP_LAST = _DELP_X.size - 2
+def _delp_parts() -> dict:
+    """Delp's natural cubic spline (``scipy.interpolate.CubicSpline(bc_type="natural")``, built
+    once): ``spline``, knots ``x``, coefficients ``c`` (4, pieces; t³ … t⁰) and ``c0``…``c3``,
+    ``last`` (index of the last piece), their ``lists`` (for plain-Python code) and the dense
+    ``table_y`` at :data:`DELP_TABLE_X`."""
+    if not _DELP_PARTS:
+        from scipy.interpolate import CubicSpline
+        spline = CubicSpline(DELP_POINTS[:, 0], DELP_POINTS[:, 1], bc_type="natural")
+        x = np.ascontiguousarray(spline.x)
+        c = np.ascontiguousarray(spline.c)
+        cs = [np.ascontiguousarray(c[k]) for k in range(4)]
+        _DELP_PARTS.update(spline=spline, x=x, c=c, c0=cs[0], c1=cs[1], c2=cs[2], c3=cs[3],
+                           last=x.size - 2, lists=tuple(a.tolist() for a in (x, *cs)),
+                           table_y=np.ascontiguousarray(np.maximum(spline(DELP_TABLE_X), 0.0)))
+    return _DELP_PARTS
+
+
+#: module attributes computed on first access (PEP 562): the spline object and its dense table
+_LAZY = {"_DELP": "spline", "_DELP_X": "x", "_DELP_C": "c", "_DELP_C0": "c0", "_DELP_C1": "c1",
+         "_DELP_C2": "c2", "_DELP_C3": "c3", "_DELP_LAST": "last", "DELP_TABLE_Y": "table_y"}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        return _delp_parts()[_LAZY[name]]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _delp(x, slope: bool = True):
     """Delp spline value (and slope) with one searchsorted (faster than CubicSpline.__call__)."""
+    d = _DELP_PARTS or _delp_parts()
     x = np.asarray(x, dtype=float)
-    i = np.minimum(np.maximum(np.searchsorted(_DELP_X, x) - 1, 0), _DELP_LAST)
-    t = x - _DELP_X[i]
-    c0, c1, c2 = _DELP_C0[i], _DELP_C1[i], _DELP_C2[i]
-    val = ((c0 * t + c1) * t + c2) * t + _DELP_C3[i]
+    i = np.minimum(np.maximum(np.searchsorted(d["x"], x) - 1, 0), d["last"])
+    t = x - d["x"][i]
+    c0, c1, c2 = d["c0"][i], d["c1"][i], d["c2"][i]
+    val = ((c0 * t + c1) * t + c2) * t + d["c3"][i]
     inside = (x >= 0.401) & (x <= 1.621) & (val > 0.0)
     val = val * inside
     if not slope:
@@ -58,8 +82,8 @@ def _delp(x, slope: bool = True):
 #: Dense table of the Delp spline for the production integrator's right-hand side: np.interp
 #: is one compiled call where the spline costs ~15 small-array operations. Spacing 2e-5 in
 #: normalised length keeps the linear-interpolation error below 2e-9 (h²/8·max|fl''|).
+#: ``DELP_TABLE_Y`` (the spline there, clipped at 0) is computed on first access.
 DELP_TABLE_X = np.linspace(0.401, 1.621, 61001)
-DELP_TABLE_Y = np.ascontiguousarray(np.maximum(_DELP(DELP_TABLE_X), 0.0))
 
 
 def delp_force_length_fast(l_norm):
@@ -75,7 +99,7 @@ def delp_force_length_fast(l_norm):
     numpy.ndarray
         :func:`delp_force_length`'s factor to within 2e-9.
     """
-    return np.interp(l_norm, DELP_TABLE_X, DELP_TABLE_Y, left=0.0, right=0.0)
+    return np.interp(l_norm, DELP_TABLE_X, _delp_parts()["table_y"], left=0.0, right=0.0)
 
 
 def delp_force_length(l_norm):

@@ -28,20 +28,22 @@ Sub-models (no feedback from kinetics to kinematics, 003 §4.2):
   usual firing window (about 300°–20°… the downstroke) gives positive torque (test).
 
 Output: :func:`crank_torque_profile`, net crank torque at every even crank angle 0–358°
-(003 §4.4.4), averaged over the revolutions kept after the initial transient.
+(003 §4.4.4), averaged over the revolutions kept after the initial transient;
+:func:`crank_torque_profiles` gives the same for many trials in one vectorised solve (the model
+stage's path).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Mapping
 
 import numpy as np
 import pandas as pd
-from scipy import integrate
 
 from .params import ActivationParams, CyclingParams, MTUParams
+from .quadriceps import _equilibrium_force
 from .quadriceps import (SCALAR_MAX_UNITS, MTUBatch, compile_scalar_rhs, integrate_fibres,
                          isometric_equilibrium, knee_moment_arm_integral_m, knee_moment_arm_m,
                          mtu_state)
@@ -326,6 +328,7 @@ def _integrate_scalar(batch: MTUBatch, fourier, omega_dps: float, events: dict, 
     act = [f"g{groups.index(g)}" for g in unit_groups]
     rhs = compile_scalar_rhs(batch, "\n".join(pro), lmt, act, ns)
     t_out = np.asarray(t_out, dtype=float)
+    from scipy import integrate
     return integrate.odeint(rhs, np.asarray(y0, dtype=float), t_out,
                             rtol=1e-6 if rtol is None else rtol, atol=1e-9 if atol is None else atol,
                             ml=0, mu=0, mxstep=100000)
@@ -364,7 +367,7 @@ def simulate_cycling(geom: CyclingGeometry, stimulation: Mapping[str, tuple[floa
 
     q = params.muscles.quadriceps
     batch = MTUBatch.from_params([u for _, u in units], q.hill, q.force_length, q.sarcomere)
-    y0 = isometric_equilibrium(batch, l_mt(0.0), act(0.0))["fibre_length"]
+    y0 = _equilibrium_force(batch, l_mt(0.0), act(0.0))[0]
     if method == "lsoda" and kernel == "auto":
         kernel = "scalar" if len(units) <= SCALAR_MAX_UNITS else "numpy"
     if method == "lsoda" and kernel == "scalar":
@@ -476,3 +479,330 @@ def crank_torque_profile(geom: CyclingGeometry, stimulation: Mapping[str, tuple[
         for c in ("crank_torque_nm", "fx_n", "fy_down_n"):
             out[c] = np.bincount(b, weights=sim[c].to_numpy()[kept], minlength=per_rev) / count
     return pd.DataFrame(out)
+
+
+# ---------------------------------------------------------------------------------------------
+# Many trials at once (the model stage's path)
+# ---------------------------------------------------------------------------------------------
+
+#: a switch closer than this to another [s] is taken as the same instant (batch path)
+SNAP_S = 1e-9
+
+
+def _unit_key(params: CyclingParams, u: MTUParams) -> tuple:
+    """What a unit's muscle–tendon length depends on (not its strength or slack length)."""
+    return (u.length_anatomical_m, u.knee_sign, u.hip_sign, u.hip_moment_arm_m, u.knee_moment_arm_m,
+            params.muscles.quadriceps.moment_arm, params.trunk_recline_deg)
+
+
+def _batch_fl(kind: str, sarcomere):
+    """``fl(x)`` for an array of normalised fibre lengths: Delp's natural cubic spline (equal to
+    the generated scalar code's to rounding: re-expanded on uniform cells that each lie in one
+    piece, the knots being multiples of 2.5e-4 from the first) or the sarcomere curve."""
+    if kind == "delp":
+        from .curves import _delp_parts
+        kn = _delp_parts()["x"]
+        coef = _delp_parts()["c"]                             # (4, pieces): t³ … t⁰
+        # every knot is a multiple of DX from the first, so each cell of a uniform table lies
+        # in one piece: the piece's cubic re-expanded in the cell's fraction τ ∈ [0, 1)
+        dx = 2.5e-4
+        n_cell = int(round((kn[-1] - kn[0]) / dx))
+        assert np.allclose((kn - kn[0]) / dx, np.round((kn - kn[0]) / dx), atol=1e-6)
+        start = kn[0] + dx * np.arange(n_cell)
+        piece = np.clip(np.searchsorted(kn, start + 0.5 * dx, side="right") - 1, 0, kn.size - 2)
+        t0 = start - kn[piece]
+        a3, a2, a1, a0 = (coef[k, piece] for k in range(4))
+        # p(t0 + dx·τ) in powers of τ
+        cells = np.stack([((a3 * t0 + a2) * t0 + a1) * t0 + a0,
+                          (3.0 * a3 * t0 * t0 + 2.0 * a2 * t0 + a1) * dx,
+                          (3.0 * a3 * t0 + a2) * dx * dx,
+                          a3 * dx ** 3], axis=1)
+        cells = np.vstack([cells, [[0.0, 0.0, 0.0, 0.0]]])     # x at the last knot: zero
+        lo, hi, inv = float(kn[0]), float(kn[-1]), 1.0 / dx
+
+        def fl(x):
+            xc = np.minimum(np.maximum(x, lo), hi)
+            u = (xc - lo) * inv
+            j = u.astype(np.intp)
+            tau = u - j
+            c = cells.take(j, axis=0)
+            v = ((c[:, 3] * tau + c[:, 2]) * tau + c[:, 1]) * tau + c[:, 0]
+            # zero outside [lo, hi] and where the spline dips below 0, as the scalar code
+            return np.maximum(v, 0.0) * (x == xc)
+        return fl
+    if kind == "sarcomere":
+        from .curves import _sarcomere_points
+        from .params import SarcomereParams
+        sx, sy = _sarcomere_points(sarcomere or SarcomereParams())
+        ss = np.diff(sy) / np.diff(sx)
+
+        def fl(x):
+            k = np.clip(np.searchsorted(sx, x, side="right") - 1, 0, sx.size - 2)
+            v = sy.take(k) + ss.take(k) * (x - sx.take(k))
+            return np.where((x <= sx[0]) | (x >= sx[-1]), 0.0, v)
+        return fl
+    raise ValueError(f"unknown force-length curve {kind!r}")
+
+
+def _batch_rhs(batch: MTUBatch, tab4, table_of_unit, n_points, rate, t_start, width, ev):
+    """``f(s, y, k)`` of every unit in warped time s ∈ [k, k+1] of one segment: unit u's real
+    time is ``t_start[u] + (s − k)·width[u]``; its muscle–tendon length from the periodic cubic
+    Hermite table ``tab4`` (rows ``table_of_unit[u]·n_points + i``: the coefficients of the
+    cubic in the fraction of cell i), its activation ``tg + (a − tg)·exp((e − t)·it)`` with
+    ``ev = (e, tg, it, a)`` the segment's switching event. The equations of
+    :func:`compile_scalar_rhs`'s generated code (equal to rounding), vectorised over units;
+    returns dl_f/ds."""
+    h = batch.thickness
+    lfmin = h * (1.0 + 1e-9) + 1e-12
+    h2 = h * h
+    lts, kt, ilfo, f0 = batch.l_ts, batch.k_t, 1.0 / batch.l_fo, batch.f0
+    pfl, az, bb, dfl = 1e-9 * f0, batch.a_rel * f0, batch.b_rel * batch.l_fo, 1e-12 * f0
+    e = float(batch.hill.eccentric_asymptote)
+    ome = 1.0 - e
+    r = batch.hill.eccentric_linear_above
+    a_fl = bool(batch.hill.a_scales_with_length)
+    fl_of = _batch_fl(batch.fl_kind, batch.sarcomere)
+    bb_ome = bb * ome
+    base = np.asarray(table_of_unit, dtype=np.intp) * n_points
+    e_t, e_tg, e_it, e_a = ev
+    e_span = e_a - e_tg
+
+    mask = n_points - 1 if n_points & (n_points - 1) == 0 else None
+
+    def f(s, y, k):
+        t = t_start + (s - k) * width
+        u = t * rate
+        it = u.astype(np.intp)
+        x = u - it                                    # exact: the fraction of (t·rate) mod n
+        if mask is not None:
+            it &= mask
+        else:
+            it %= n_points
+        it += base
+        tb = tab4.take(it, axis=0)                    # the cell's cubic in x: a0, a1, a2, a3
+        lm = ((tb[:, 3] * x + tb[:, 2]) * x + tb[:, 1]) * x + tb[:, 0]
+        act = np.exp((e_t - t) * e_it)
+        act *= e_span
+        act += e_tg
+        lf = np.maximum(y, lfmin)
+        ca = lf * lf
+        np.divide(h2, ca, out=ca)
+        np.subtract(1.0, ca, out=ca)
+        np.sqrt(ca, out=ca)
+        st = lm - lf * ca
+        st -= lts
+        np.maximum(st, 0.0, out=st)
+        ft = kt * st
+        ft /= ca
+        fl = fl_of(lf * ilfo)
+        p = f0 * act
+        p *= fl
+        np.maximum(p, pfl, out=p)
+        aa = az * act * fl if a_fl else az * act
+        den = aa + ft
+        np.maximum(den, dfl, out=den)
+        v = ft - p
+        v *= bb
+        v /= den
+        ecc = ft > p
+        if ecc.any():
+            c = bb_ome * p / (aa + p)
+            if r is None:
+                ve = c * (ft - p) / (ft - e * p)
+            else:
+                fr = r * p
+                dn = fr - e * p
+                ve = np.where(ft <= fr, c * (ft - p) / (ft - e * p),
+                              c * (fr - p) / dn + c * ome * p / (dn * dn) * (ft - fr))
+            v = np.where(ecc, ve, v)
+        return v * width
+    return f
+
+
+def crank_torque_profiles(jobs, rtol: float = 1e-6, atol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`crank_torque_profile` of many trials in one solve (the model stage's path).
+
+    ``jobs``: ``(geometry, stimulation, params)`` per trial, as for :func:`crank_torque_profile`
+    (jobs whose ``params`` differ in ``rpm``, revolutions, ``bin_deg``, force–length curve or
+    Hill options other than a and b are solved as separate batches; they must share
+    ``bin_deg``). Every unit of every trial is integrated in one LSODA solve with the units'
+    equations vectorised (numpy), in a warped time in which every unit's activation switches
+    fall at the same instants: unit u's time is piecewise linear in s with knots at its switches
+    (padded to a common count by splitting its longest intervals), and the solver restarts at
+    each knot, so it never steps across a switch of any unit — in real time, a thousand trials'
+    switches would hold its step small everywhere. The muscle–tendon lengths (periodic cubic
+    Hermite table of the Fourier series), activation and force chain are those of
+    :func:`_integrate_scalar`; LSODA's error test is a weighted max-norm over the units, so each
+    unit is held to ``rtol``/``atol`` as in a solve of its own. Output samples come from LSODA's
+    interpolating polynomial of each step. The result agrees with :func:`crank_torque_profile`
+    within the integration error of either (docs/model.md), and one trial's profile depends a
+    little (within that error) on the other trials of its batch through the shared steps.
+
+    Returns ``(crank_angle_deg, torque)``: the bin angles (per_rev,) and the net crank torque
+    (n_jobs, per_rev) [N·m], rows in job order. A job whose pedal is out of reach raises
+    ``ValueError`` (check :func:`leg_kinematics` first).
+    """
+    jobs = [(g, s, p or CyclingParams()) for g, s, p in jobs]
+    if not jobs:
+        return np.zeros(0), np.zeros((0, 0))
+    groups: dict = {}
+    for j, (geom, stim, params) in enumerate(jobs):
+        q = params.muscles.quadriceps
+        key = (params.rpm, params.n_revolutions, params.discard_revolutions, params.bin_deg,
+               q.force_length, q.sarcomere if q.force_length == "sarcomere" else None,
+               replace(q.hill, a_rel=0.0, b_rel_per_s=0.0))
+        groups.setdefault(key, []).append(j)
+    if len({p.bin_deg for _, _, p in jobs}) != 1:
+        raise ValueError("the jobs of one call must share bin_deg")
+    per_rev = int(round(360.0 / jobs[0][2].bin_deg))
+    out = np.empty((len(jobs), per_rev))
+    for idx in groups.values():
+        out[idx] = _profiles_batch([jobs[j] for j in idx], rtol, atol)
+    return np.arange(per_rev) * jobs[0][2].bin_deg, out
+
+
+def _warp_knots(et, duration: float, n_kn: int) -> np.ndarray:
+    """Knots of one unit's time warp: 0, its switches in (0, duration), duration, with its
+    longest intervals split until there are ``n_kn + 2``."""
+    sw = et[(et > SNAP_S) & (et < duration - SNAP_S)]
+    if sw.size:
+        sw = sw[np.concatenate([[True], np.diff(sw) > SNAP_S])]
+    pts = np.concatenate([[0.0], sw, [duration]])
+    while pts.size < n_kn + 2:
+        i = int(np.argmax(np.diff(pts)))
+        pts = np.insert(pts, i + 1, 0.5 * (pts[i] + pts[i + 1]))
+    return pts
+
+
+def _profiles_batch(jobs, rtol, atol) -> np.ndarray:
+    from scipy.integrate import LSODA
+    params0 = jobs[0][2]
+    omega_dps = params0.rpm * 6.0
+    per_rev = int(round(360.0 / params0.bin_deg))
+    duration = params0.n_revolutions * 360.0 / omega_dps
+    n_t = params0.n_revolutions * per_rev + 1
+    t_out = np.linspace(0.0, duration, n_t)
+    crank = np.mod(omega_dps * t_out, 360.0)
+    revolution = np.minimum((omega_dps * t_out // 360.0).astype(int), params0.n_revolutions - 1)
+    kept = np.flatnonzero(revolution[:-1] >= params0.discard_revolutions)      # samples binned
+    t_need, crank_need = t_out[kept], crank[kept]
+    n_pts = HERMITE_POINTS
+    dt_tab = (360.0 / omega_dps) / n_pts
+    tg = np.arange(n_pts + 1) * dt_tab
+    # per unit: its table of l_mt (shared by units of the same geometry), its event set
+    series: dict = {}
+    ev_sets: dict = {}
+    kin_out: dict = {}
+    geo_out: dict = {}
+    units_all, hills, tab_of, ev_of, l0, lmt_cols, knee_cols, hip_cols, job_cols = ([] for _ in range(9))
+    tabs = []
+    for geom, stim, params in jobs:
+        groups = [g for g in MUSCLE_GROUPS if g in stim] + [g for g in stim if g not in MUSCLE_GROUPS]
+        units = _units(params, groups)
+        skey = (geom, tuple(_unit_key(params, u) for _, u in units))
+        if skey not in series:
+            c0, ca, cb, kvec = _length_series(geom, params, units, omega_dps)
+            arg = tg[:, None] * kvec
+            val = c0 + np.cos(arg) @ ca.T + np.sin(arg) @ cb.T                    # (n+1, units)
+            der = ((-np.sin(arg) * kvec) @ ca.T + (np.cos(arg) * kvec) @ cb.T) * dt_tab
+            p0, d0, p1, d1 = val[:-1], der[:-1], val[1:], der[1:]                  # cubic per cell
+            tab = np.stack([p0, d0, 3.0 * (p1 - p0) - 2.0 * d0 - d1, 2.0 * (p0 - p1) + d0 + d1], axis=-1)
+            series[skey] = (len(tabs), c0 + ca @ np.cos(kvec * 0.0) + cb @ np.sin(kvec * 0.0))
+            tabs.extend(tab[:, j] for j in range(len(units)))
+        tab0, lmt0 = series[skey]
+        kkey = (geom, params.trunk_recline_deg)
+        if kkey not in kin_out:
+            kin_out[kkey] = leg_kinematics(geom, crank_need, params.trunk_recline_deg)
+        kin_t = kin_out[kkey]
+        first = len(units_all)
+        for j, (g, u) in enumerate(units):
+            ekey = (stim[g], params.rpm, duration, params.muscles.activation)
+            if ekey not in ev_sets:
+                ev_sets[ekey] = (len(ev_sets),
+                                 activation_events(*stim[g], params.rpm, duration, params.muscles.activation))
+            gkey = (kkey, _unit_key(params, u))
+            if gkey not in geo_out:
+                geo_out[gkey] = _unit_geometry(params, u, kin_t["knee_flexion_deg"], kin_t["hip_flexion_deg"])
+            units_all.append(u)
+            hills.append(params.muscles.quadriceps.hill)
+            tab_of.append(tab0 + j)
+            ev_of.append(ev_sets[ekey][0])
+            l0.append(lmt0[j])
+            lmt_cols.append(geo_out[gkey][0])
+            knee_cols.append(geo_out[gkey][1])
+            hip_cols.append(geo_out[gkey][2])
+        job_cols.append((geom, kin_t, first, len(units)))
+    q0 = params0.muscles.quadriceps
+    batch = MTUBatch.from_params(units_all, hills, q0.force_length, q0.sarcomere)
+    n = len(units_all)
+    tab4 = np.concatenate(tabs, axis=0)                       # (tables·n_pts, 4), table-major
+    ev_list = [e for _, e in sorted(ev_sets.values(), key=lambda v: v[0])]
+    ev_of = np.asarray(ev_of, dtype=np.intp)
+    # the warp: knots per event set, then per unit
+    n_kn = max(int(((e[0] > SNAP_S) & (e[0] < duration - SNAP_S)).sum()) for e in ev_list)
+    knots_set = np.array([_warp_knots(e[0], duration, n_kn) for e in ev_list])
+    knots = knots_set[ev_of]                                                   # (n, n_kn + 2)
+    width = np.diff(knots, axis=1)
+    # the event acting in each segment (as the scalar code's bisection at a time inside it)
+    seg_ev = []
+    for (et, target, tau, a_ev), kn_ in zip(ev_list, knots_set):
+        i = np.maximum(np.searchsorted(et, kn_[:-1] + SNAP_S, side="right") - 1, 0)
+        seg_ev.append(np.stack([et[i], target[i], 1.0 / tau[i], a_ev[i]]))      # (4, n_kn + 1)
+    seg_ev = np.array(seg_ev)[ev_of]                                           # (n, 4, n_kn + 1)
+    # activation at t = 0 (as act(0.0)) and the start: isometric equilibrium
+    a0 = []
+    for et, target, tau, a_ev in ev_list:
+        k = max(int(np.searchsorted(et, 0.0, side="right")) - 1, 0)
+        a0.append(target[k] + (a_ev[k] - target[k]) * np.exp(-(0.0 - et[k]) / tau[k]))
+    y = _equilibrium_force(batch, np.array(l0), np.array(a0)[ev_of])[0]
+    # warped time of each (unit, output sample)
+    seg_of = np.clip(np.stack([np.searchsorted(kn_, t_need, side="right") - 1 for kn_ in knots_set]),
+                     0, n_kn)[ev_of]                                           # (n, n_need)
+    s_of = seg_of + ((t_need[None, :] - np.take_along_axis(knots, seg_of, 1))
+                     / np.take_along_axis(width, seg_of, 1))
+    sol = np.full((t_need.size, n), np.nan)
+    for k in range(n_kn + 1):
+        f = _batch_rhs(batch, tab4, tab_of, n_pts, 1.0 / dt_tab, knots[:, k].copy(), width[:, k].copy(),
+                       tuple(seg_ev[:, c, k].copy() for c in range(4)))
+        uu, jj = np.nonzero(seg_of == k)
+        ss = s_of[uu, jj]
+        order = np.argsort(ss, kind="stable")
+        uu, jj, ss = uu[order], jj[order], ss[order]
+        pos = 0
+        solver = LSODA(lambda s_, y_: f(s_, y_, k), float(k), y, float(k + 1), rtol=rtol, atol=atol,
+                       lband=0, uband=0)
+        while solver.status == "running":
+            with np.errstate(divide="ignore", invalid="ignore"):      # unselected branches
+                msg = solver.step()
+            if solver.status == "failed":
+                raise RuntimeError(f"cycling batch solve failed: {msg}")
+            end = np.searchsorted(ss, solver.t, side="right") if solver.status == "running" else ss.size
+            if end > pos:
+                dense = solver.dense_output()                  # Nordsieck polynomial of the step
+                x = (ss[pos:end] - dense.t) / dense.h
+                coef = dense.yh[uu[pos:end]]                    # (m, order + 1)
+                val = coef[:, -1]
+                for c_ in range(coef.shape[1] - 2, -1, -1):
+                    val = val * x + coef[:, c_]
+                sol[jj[pos:end], uu[pos:end]] = val
+                pos = end
+        y = solver.y
+    # tendon forces (mtu_state's chain), joint moments, pedal forces, crank torque, bins
+    lf = np.maximum(sol, batch.thickness * (1.0 + 1e-9) + 1e-12)
+    sin_a = batch.thickness / lf
+    belly = lf * np.sqrt(1.0 - sin_a * sin_a)
+    force = batch.k_t * (np.maximum(np.stack(lmt_cols, axis=1) - belly, batch.l_ts) - batch.l_ts)
+    m_knee_u = force * np.stack(knee_cols, axis=1)
+    m_hip_u = force * np.stack(hip_cols, axis=1)
+    b = np.round(crank_need / params0.bin_deg).astype(int) % per_rev
+    count = np.bincount(b, minlength=per_rev).astype(float)
+    prof = np.empty((len(jobs), per_rev))
+    for j, (geom, kin_t, first, m) in enumerate(job_cols):
+        cols = slice(first, first + m)
+        fx, fy_up = pedal_forces_massless(kin_t["theta_t"], kin_t["theta_s"], m_hip_u[:, cols].sum(axis=1),
+                                          m_knee_u[:, cols].sum(axis=1), geom.thigh_length_m,
+                                          geom.shank_length_m)
+        torque = crank_torque_measured(fx, fy_up, crank_need, geom.crank_length_m)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            prof[j] = np.bincount(b, weights=torque, minlength=per_rev) / count
+    return prof

@@ -43,12 +43,10 @@ from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
-from scipy import optimize, stats
-from scipy.stats import qmc
 
 from ..inference import MIN_RESIDUAL_DF, MODEL_RTOL, spread_is_noise, t_report
 from .params import MomentArmQuadratic, QuadricepsParams
-from .quadriceps import (MTUBatch, isokinetic_torque, isometric_equilibrium, isometric_torque_nm,
+from .quadriceps import (MTUBatch, _equilibrium_force, isokinetic_torque, isometric_torque_nm,
                          knee_moment_arm_m, mtu_lengths_m)
 
 __all__ = [
@@ -269,6 +267,7 @@ def _multistart(fun, x0, lower, upper, n_starts, seed, grid: int = 0, grid_costs
 
 
 def _best_of(fun, starts, lower, upper, **kw):
+    from scipy import optimize
     best = None
     for s in starts:
         r = optimize.least_squares(fun, np.clip(s, lower, upper), bounds=(lower, upper), **kw)
@@ -288,6 +287,7 @@ def _lattice_starts(fun, lower, upper, grid, keep, grid_costs=None):
 
 def _sample_starts(fun, lower, upper, n, keep, seed):
     """The ``keep`` best of ``n`` scrambled-Sobol points inside the bounds (seeded), on the data."""
+    from scipy.stats import qmc
     pts = qmc.scale(qmc.Sobol(len(lower), seed=seed).random(n), lower, upper)
     costs = np.array([np.sum(fun(x) ** 2) for x in pts])
     return [pts[i] for i in np.argsort(costs, kind="stable")[:keep]]
@@ -324,6 +324,7 @@ def _fit_with_retry(fun, names, lower, upper, scale, rms_limit, first, data_star
             tried.append((r, c, "data_start"))
             log.append("data_start: " + (c.reason or "ok"))
     if tried[-1][1].status != "ok":
+        from scipy import optimize
         de = optimize.differential_evolution(
             de_cost, list(zip(lower, upper)), seed=seed, popsize=DE_POPSIZE, maxiter=DE_MAXITER,
             tol=DE_TOL, polish=False, init="latinhypercube", updating="deferred", vectorized=True)
@@ -385,8 +386,8 @@ def _slack_grid_costs(params: QuadricepsParams, unique: np.ndarray, inv: np.ndar
         l_ts = np.repeat(np.asarray(pts, float), n_a, axis=1).ravel()
         b = base.take(unit)
         b = replace(b, l_ts=l_ts, k_t=b.f0 / (strain[unit] * l_ts))
-        eq = isometric_equilibrium(b, np.tile(l_mt.ravel(), n_p), params.activation)
-        torque = (eq["tendon_force"].reshape(n_p, 2, n_a) * arm).sum(axis=1)[:, inv]   # (n_p, n)
+        _, f_t = _equilibrium_force(b, np.tile(l_mt.ravel(), n_p), params.activation)
+        torque = (f_t.reshape(n_p, 2, n_a) * arm).sum(axis=1)[:, inv]   # (n_p, n)
         mm = np.einsum("ij,ij->i", torque, torque)
         scale = np.where(mm > 0, torque @ meas / np.where(mm > 0, mm, 1.0), 1.0)
         return np.sum((torque * scale[:, None] - meas) ** 2, axis=1)
@@ -645,6 +646,7 @@ def paired_test(a, b, unit: str = "subject") -> dict:
                               f"{float(d.std(ddof=1)):.2g} ≤ {SPREAD_RTOL:g} × the values' scale "
                               f"{scale:.2g})")
         return out
+    from scipy import stats
     t, p = stats.ttest_rel(a, b)
     out.update(t=float(t), df=float(n - 1), p=float(p), test_status="ok",
                report=t_report(float(t), float(n - 1), float(p), n=n, unit=unit))

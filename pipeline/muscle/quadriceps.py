@@ -18,17 +18,20 @@ of 000 Eq. 2 (or a fitted Eq. 1). Muscle–tendon length = anatomical length + �
 (000 App. A) − r_hip·φ_hip for the rectus femoris.
 
 Solvers. Isometric: the equilibrium ``F_f = F_iso`` (``l_f' = 0``) solved directly, vectorised
-over angles (:func:`isometric_equilibrium`). Dynamic: the fibre-length ODE for a whole batch of
-units at once (:func:`integrate_fibres`) — production path LSODA (``scipy.integrate.odeint``,
-compiled, stiff-capable, diagonal Jacobian), its right-hand side either vectorised numpy over
-the batch (:func:`velocity_kernel`) or, for batches of up to :data:`SCALAR_MAX_UNITS` units,
-generated straight-line plain-Python code (:func:`compile_scalar_rhs`), which for a few units
-costs a tenth of numpy's per-call overhead; reference path
-``solve_ivp(method="Radau", rtol=1e-10)``. Isokinetic contractions: :func:`isokinetic_torque`.
+over angles (:func:`isometric_equilibrium`; batches of up to :data:`_SCALAR_ROOT_MAX` units run
+the same iteration on plain floats, the same numbers without numpy's per-call cost). Dynamic:
+the fibre-length ODE for a whole batch of units at once (:func:`integrate_fibres`) — production
+path LSODA (``scipy.integrate.odeint``, compiled, stiff-capable, diagonal Jacobian), its
+right-hand side either vectorised numpy over the batch (:func:`velocity_kernel`) or, for
+batches of up to :data:`SCALAR_MAX_UNITS` units, generated straight-line plain-Python code
+(:func:`compile_scalar_rhs`), which for a few units costs a tenth of numpy's per-call overhead;
+reference path ``solve_ivp(method="Radau", rtol=1e-10)``. Isokinetic contractions:
+:func:`isokinetic_torque`. Many cycling trials at once: :func:`.cycling.crank_torque_profiles`.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from bisect import bisect_right
 from dataclasses import dataclass
@@ -36,11 +39,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 import pandas as pd
-from scipy import integrate
-from scipy.sparse import identity
-
-from .curves import (_DELP, DELP_TABLE_X, DELP_TABLE_Y, _sarcomere_points, fibre_velocity,
-                     force_length)
+from .curves import DELP_TABLE_X, _delp_parts, _sarcomere_points, fibre_velocity, force_length
 from .params import HillParams, MomentArmQuadratic, MTUParams, QuadricepsParams, SarcomereParams
 
 __all__ = [
@@ -310,6 +309,32 @@ def isometric_equilibrium(batch: MTUBatch, l_mt, activation, tol_m: float = 1e-1
     """
     l_mt = np.asarray(l_mt, dtype=float)
     act = np.broadcast_to(np.asarray(activation, dtype=float), l_mt.shape)
+    l_f = _equilibrium_fibre(batch, l_mt, act, tol_m, max_iter)
+    out = mtu_state(batch, l_f, l_mt, act)
+    out["fibre_length"] = l_f
+    return out
+
+
+def _equilibrium_force(batch: MTUBatch, l_mt, activation) -> tuple[np.ndarray, np.ndarray]:
+    """``(fibre_length, tendon_force)`` of :func:`isometric_equilibrium` (the same numbers),
+    without the rest of :func:`mtu_state`."""
+    l_mt = np.asarray(l_mt, dtype=float)
+    act = np.broadcast_to(np.asarray(activation, dtype=float), l_mt.shape)
+    if _scalar_root(batch, l_mt, act):
+        return _equilibrium_scalar(batch, l_mt, act, 1e-12, 60)
+    l_f = _equilibrium_fibre(batch, l_mt, act, 1e-12, 60)
+    lf = np.maximum(l_f, batch.thickness * (1.0 + 1e-9) + 1e-12)      # mtu_state's chain
+    sin_a = batch.thickness / lf
+    cos_a = np.sqrt(1.0 - sin_a * sin_a)
+    l_t = np.maximum(l_mt - lf * cos_a, batch.l_ts)
+    return l_f, batch.k_t * (l_t - batch.l_ts)
+
+
+def _equilibrium_fibre(batch: MTUBatch, l_mt: np.ndarray, act: np.ndarray, tol_m: float,
+                       max_iter: int) -> np.ndarray:
+    """The fibre length of :func:`isometric_equilibrium` (its Illinois iteration)."""
+    if _scalar_root(batch, l_mt, act):
+        return _equilibrium_scalar(batch, l_mt, act, tol_m, max_iter)[0]
     strain = batch.f0 / (batch.k_t * batch.l_ts)
     fl_max = 1.0005
     x_hi = np.maximum(l_mt - batch.l_ts, 1e-6)
@@ -337,14 +362,126 @@ def isometric_equilibrium(batch: MTUBatch, l_mt, activation, tol_m: float = 1e-1
         if step.max() < tol_m:
             break
     x = b
-    l_f = np.sqrt(x * x + batch.thickness**2)
-    out = mtu_state(batch, l_f, l_mt, act)
-    out["fibre_length"] = l_f
-    return out
+    return np.sqrt(x * x + batch.thickness**2)
+
+
+#: batches up to this many units solve the equilibrium in plain Python (:func:`_illinois_scalar`):
+#: for a few units numpy's per-call cost is most of the time
+_SCALAR_ROOT_MAX = 48
+
+
+def _scalar_root(batch: MTUBatch, l_mt: np.ndarray, act: np.ndarray) -> bool:
+    """Whether :func:`_equilibrium_scalar` takes this batch (small, one value per unit, finite)."""
+    return (l_mt.ndim == 1 and l_mt.size <= _SCALAR_ROOT_MAX and batch.fl_kind in ("delp", "sarcomere")
+            and batch.f0.shape == l_mt.shape and bool(np.isfinite(l_mt).all())
+            and bool(np.isfinite(act).all()))
+
+
+def _equilibrium_scalar(batch: MTUBatch, l_mt: np.ndarray, act: np.ndarray, tol_m: float,
+                        max_iter: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(fibre_length, tendon_force)`` at equilibrium on plain floats: the numbers of the numpy
+    path (the same operations in the same order; ``np.maximum(a, b)`` is ``a if a > b else b``)."""
+    x = _illinois_scalar(batch, l_mt.tolist(), act.tolist(), tol_m, max_iter)
+    sqrt = math.sqrt
+    h, l_ts, k_t = batch.thickness.tolist(), batch.l_ts.tolist(), batch.k_t.tolist()
+    lm = l_mt.tolist()
+    l_f, f_t = [], []
+    for i, xi in enumerate(x):
+        lf = sqrt(xi * xi + h[i] * h[i])
+        l_f.append(lf)
+        floor = h[i] * (1.0 + 1e-9) + 1e-12                  # mtu_state's chain
+        lf = lf if lf > floor else floor
+        sin_a = h[i] / lf
+        lt = lm[i] - lf * sqrt(1.0 - sin_a * sin_a)
+        lt = lt if lt > l_ts[i] else l_ts[i]
+        f_t.append(k_t[i] * (lt - l_ts[i]))
+    return np.array(l_f), np.array(f_t)
+
+
+def _illinois_scalar(batch: MTUBatch, l_mt: list, act: list, tol_m: float, max_iter: int) -> list:
+    """The belly length at equilibrium of every unit: :func:`isometric_equilibrium`'s Illinois
+    iteration on plain floats, the same operations in the same order (IEEE arithmetic and a
+    correctly rounded square root, so the same numbers), the units in lockstep with the same
+    stopping rule. The force–length factor as ``curves._delp`` (Delp's natural cubic spline) or
+    as ``numpy.interp`` evaluates the sarcomere curve (``curves.sarcomere_force_length``)."""
+    from bisect import bisect_left, bisect_right
+    n = len(l_mt)
+    f0, k_t, l_ts = batch.f0.tolist(), batch.k_t.tolist(), batch.l_ts.tolist()
+    h2 = (batch.thickness * batch.thickness).tolist()
+    l_fo = batch.l_fo.tolist()
+    sqrt = math.sqrt
+    f0act = [f0[i] * act[i] for i in range(n)]
+    if batch.fl_kind == "delp":
+        kx, c0, c1, c2, c3 = _delp_parts()["lists"]
+        last = len(kx) - 2
+
+        def fl(z):
+            k = bisect_left(kx, z) - 1
+            k = k if k > 0 else 0
+            k = k if k < last else last
+            t_ = z - kx[k]
+            val = ((c0[k] * t_ + c1[k]) * t_ + c2[k]) * t_ + c3[k]
+            return val * (1.0 if (z >= 0.401 and z <= 1.621 and val > 0.0) else 0.0)
+    else:
+        xp, fp = (a.tolist() for a in _sarcomere_points(batch.sarcomere or SarcomereParams()))
+        top = len(xp) - 1
+
+        def fl(z):                    # numpy.interp(z, xp, fp, left=0, right=0), finite z
+            if z < xp[0] or z > xp[top]:
+                return 0.0
+            j = bisect_right(xp, z) - 1
+            if j == top or xp[j] == z:
+                return fp[j]
+            return (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j]) * (z - xp[j]) + fp[j]
+
+    def g(i, x):
+        l_f = sqrt(x * x + h2[i])
+        cos_a = x / l_f
+        st = l_mt[i] - x - l_ts[i]
+        f_t = k_t[i] * (st if st > 0.0 else 0.0)
+        return f_t / cos_a - f0act[i] * fl(l_f / l_fo[i])
+
+    b, fb, a, fa = [], [], [], []
+    for i in range(n):
+        strain = f0[i] / (k_t[i] * l_ts[i])
+        hi = l_mt[i] - l_ts[i]
+        lo = l_mt[i] - l_ts[i] * (1.0 + strain * act[i] * 1.0005) - 1e-9
+        b.append(hi if hi > 1e-6 else 1e-6)
+        a.append(lo if lo > 1e-7 else 1e-7)
+    fa = [g(i, a[i]) for i in range(n)]
+    fb = [g(i, b[i]) for i in range(n)]
+    units = [(i, h2[i], l_mt[i], l_ts[i], k_t[i], f0act[i], l_fo[i]) for i in range(n)]
+    for _ in range(max_iter):
+        big = 0.0
+        for i, h2i, lmi, ltsi, kti, f0ai, lfoi in units:      # g(i, c) inlined
+            bi, fbi = b[i], fb[i]
+            denom = fbi - fa[i]
+            c = bi - fbi * (bi - a[i]) / (1.0 if denom == 0.0 else denom)
+            l_f = sqrt(c * c + h2i)
+            st = lmi - c - ltsi
+            fc = kti * (st if st > 0.0 else 0.0) / (c / l_f) - f0ai * fl(l_f / lfoi)
+            if fc * fbi < 0.0:
+                a[i], fa[i] = bi, fbi
+            else:
+                fa[i] = 0.5 * fa[i]
+            step = abs(c - bi)
+            if step > big:
+                big = step
+            b[i], fb[i] = c, fc
+        if big < tol_m:
+            break
+    return b
 
 
 def _quad_batch(params: QuadricepsParams) -> MTUBatch:
     return MTUBatch.from_params(params.mtus, params.hill, params.force_length, params.sarcomere)
+
+
+@functools.lru_cache(maxsize=512)
+def _quad_batch_at(params: QuadricepsParams, n: int) -> MTUBatch:
+    """Both units repeated for n angles (vastus × n, then rectus × n); cached, as the fits ask
+    for the same model many times (the arrays are not to be written to)."""
+    return _quad_batch(params).take(np.repeat([0, 1], n))
 
 
 def isometric_torque_nm(params: QuadricepsParams, knee_flexion_deg, activation=None):
@@ -368,10 +505,10 @@ def isometric_torque_nm(params: QuadricepsParams, knee_flexion_deg, activation=N
     knee = np.atleast_1d(np.asarray(knee_flexion_deg, dtype=float))
     act = params.activation if activation is None else activation
     l_mt = mtu_lengths_m(params, knee)                       # (2, n)
-    batch = _quad_batch(params).take(np.repeat([0, 1], knee.size))
-    eq = isometric_equilibrium(batch, l_mt.ravel(), act)
+    batch = _quad_batch_at(params, knee.size)
+    _, f_t = _equilibrium_force(batch, l_mt.ravel(), act)
     arm = knee_moment_arm_m(knee, params.moment_arm)
-    torque = (eq["tendon_force"].reshape(2, -1) * arm).sum(axis=0)
+    torque = (f_t.reshape(2, -1) * arm).sum(axis=0)
     return torque if np.ndim(knee_flexion_deg) else torque[0]
 
 
@@ -398,9 +535,9 @@ def isometric_curve(params: QuadricepsParams, knee_flexion_deg=(15, 30, 45, 60, 
     knee = np.asarray(knee_flexion_deg, dtype=float)
     l_mt = mtu_lengths_m(params, knee)
     batch = _quad_batch(params).take(np.repeat([0, 1], knee.size))
-    eq = isometric_equilibrium(batch, l_mt.ravel(), params.activation)
-    f_t = eq["tendon_force"].reshape(2, -1)
-    l_norm = (eq["fibre_length"] / batch.l_fo).reshape(2, -1)
+    l_f, f_t = _equilibrium_force(batch, l_mt.ravel(), params.activation)
+    f_t = f_t.reshape(2, -1)
+    l_norm = (l_f / batch.l_fo).reshape(2, -1)
     torque = (f_t * knee_moment_arm_m(knee, params.moment_arm)).sum(axis=0)
     return pd.DataFrame({
         "knee_angle_deg": knee, "torque_nm": torque, "torque_rel": torque / torque.max(),
@@ -444,7 +581,7 @@ def velocity_kernel(batch: MTUBatch) -> Callable:
         # cheaper per call than the spline's searchsorted + cubic, and LSODA takes the same
         # number of steps with either (measured), so the production kernel uses the table.
         tab_x0, tab_inv_h = DELP_TABLE_X[0], 1.0 / (DELP_TABLE_X[1] - DELP_TABLE_X[0])
-        tab_y = np.append(DELP_TABLE_Y, [0.0, 0.0])
+        tab_y = np.append(_delp_parts()["table_y"], [0.0, 0.0])
         tab_dy = np.diff(tab_y)
         tab_last = float(DELP_TABLE_X.size)
 
@@ -519,9 +656,9 @@ _UNIT_TEMPLATE = """
 {ecc_code}
 """
 
-#: compiled right-hand sides by source: the source depends only on the batch's structure
-#: (size, curve, Hill options, expressions); the constants are bound per call in its globals.
-_RHS_CODE: dict[str, object] = {}
+#: generated sources and their compiled code by structure (size, curve, Hill options,
+#: expressions, bound names); the constants are bound per call as the function's defaults.
+_RHS_CODE: dict[tuple, tuple] = {}
 
 _FL_DELP = """    if x < 0.401 or x > 1.621:
         fl = 0.0
@@ -540,6 +677,37 @@ _FL_SARC = """    if x <= SX[0] or x >= SX[-1]:
         fl = SY[k] + SS[k] * (x - SX[k])"""
 
 
+def _scalar_rhs_source(n: int, fl_code: str, r, a_scales: bool, scaled: bool, prologue: str,
+                       lmt_exprs, act_exprs, ns: dict) -> str:
+    """The generated source of :func:`compile_scalar_rhs` (one block per unit)."""
+    lines = ["def rhs(y, t):"]
+    lines += ["    " + ln for ln in prologue.strip("\n").splitlines()] if prologue.strip() else []
+    lines.append("    " + ", ".join(f"y{j}" for j in range(n)) + (", = y.tolist()" if n == 1 else " = y.tolist()"))
+    for j in range(n):
+        lines.append(f"    lm{j} = {lmt_exprs[j]}")
+        lines.append(f"    a{j} = {act_exprs[j]}")
+    if r is None:
+        ecc = "        v{j} = c * (f - p) / (f - ECC * p)"
+    else:
+        ecc = ("        if f <= ELIN * p:\n"
+               "            v{j} = c * (f - p) / (f - ECC * p)\n"
+               "        else:\n"
+               "            fr = ELIN * p\n"
+               "            v{j} = c * (fr - p) / (fr - ECC * p) + c * OME * p / (fr - ECC * p) ** 2 * (f - fr)")
+    a_fl = " * fl" if a_scales else ""
+    for j in range(n):
+        lines.append(_UNIT_TEMPLATE.format(j=j, fl_code=fl_code, a_fl=a_fl,
+                                           ecc_code=ecc.replace("{j}", str(j))).rstrip("\n"))
+        if scaled:
+            lines.append(f"    v{j} *= TS{j}")
+    lines.append("    return [" + ", ".join(f"v{j}" for j in range(n)) + "]")
+    # every bound name becomes a keyword-only default: a local of rhs (LOAD_FAST), cheaper
+    # than a global lookup; the values are still bound per call (the def runs in ns)
+    names = sorted(k for k in ns if k.isidentifier() and not k.startswith("__"))
+    lines[0] = "def rhs(y, t, *, " + ", ".join(f"{k}={k}" for k in names) + "):"
+    return "\n".join(lines) + "\n"
+
+
 def compile_scalar_rhs(batch: MTUBatch, prologue: str, lmt_exprs: Sequence[str],
                        act_exprs: Sequence[str], namespace: dict | None = None,
                        time_scale=None) -> Callable:
@@ -548,9 +716,10 @@ def compile_scalar_rhs(batch: MTUBatch, prologue: str, lmt_exprs: Sequence[str],
     Straight-line source, one block per unit (the equations of :func:`velocity_kernel`).
 
     The source depends only on the batch's structure (size, curve, Hill options, the given
-    expressions); it is compiled once and cached, and each call binds the units' constants as
-    the generated function's globals (a parameter change costs no recompilation — fitting
-    evaluates hundreds of parameter sets).
+    expressions); it is built and compiled once and cached, and each call binds the units'
+    constants as the generated function's keyword-only defaults (locals, cheaper to read than
+    globals; a parameter change costs no recompilation — fitting evaluates hundreds of
+    parameter sets).
 
     For a handful of units numpy's per-call overhead (~20 small-array operations, ~100 µs) is
     most of the cost of a right-hand-side call; straight-line scalar ``math`` with no loops,
@@ -573,7 +742,7 @@ def compile_scalar_rhs(batch: MTUBatch, prologue: str, lmt_exprs: Sequence[str],
     act_exprs : sequence of str
         n expressions: unit j's activation (dimensionless) at time ``t``.
     namespace : dict, optional
-        Names the expressions use, bound as the function's globals.
+        Names the expressions use, bound as the function's keyword-only defaults.
     time_scale : array_like, optional
         Per-unit time scale [s]; shape (n,). ``t`` is then normalised time, unit j's real time
         ``t * TS[j]``.
@@ -593,8 +762,8 @@ def compile_scalar_rhs(batch: MTUBatch, prologue: str, lmt_exprs: Sequence[str],
     n = batch.f0.size
     ns = {"sqrt": math.sqrt, "exp": math.exp, "bisect_right": bisect_right, **(namespace or {})}
     if batch.fl_kind == "delp":
-        ns.update(KN=[float(x) for x in _DELP.x], KL=_DELP.x.size - 2,
-                  **{f"C{k}": [float(c) for c in _DELP.c[k]] for k in range(4)})
+        kx, c0, c1, c2, c3 = _delp_parts()["lists"]
+        ns.update(KN=list(kx), KL=len(kx) - 2, C0=list(c0), C1=list(c1), C2=list(c2), C3=list(c3))
         fl_code = _FL_DELP
     elif batch.fl_kind == "sarcomere":
         sx, sy = _sarcomere_points(batch.sarcomere or SarcomereParams())
@@ -605,43 +774,29 @@ def compile_scalar_rhs(batch: MTUBatch, prologue: str, lmt_exprs: Sequence[str],
     e = float(batch.hill.eccentric_asymptote)
     r = batch.hill.eccentric_linear_above
     ns.update(OME=1.0 - e, ECC=e, ELIN=None if r is None else float(r))
-    lines = ["def rhs(y, t):"]
-    lines += ["    " + ln for ln in prologue.strip("\n").splitlines()] if prologue.strip() else []
-    lines.append("    " + ", ".join(f"y{j}" for j in range(n)) + (", = y.tolist()" if n == 1 else " = y.tolist()"))
     ts = None if time_scale is None else [float(x) for x in time_scale]
     ns["TS"] = ts if ts is not None else [1.0] * n
+    ns.update({f"TS{j}": ns["TS"][j] for j in range(n)})
+    f0s, lfos, hs = batch.f0.tolist(), batch.l_fo.tolist(), batch.thickness.tolist()
+    ltss, kts = batch.l_ts.tolist(), batch.k_t.tolist()
+    azs, bs = (batch.a_rel * batch.f0).tolist(), (batch.b_rel * batch.l_fo).tolist()
     for j in range(n):
-        lines.append(f"    lm{j} = {lmt_exprs[j]}")
-        lines.append(f"    a{j} = {act_exprs[j]}")
-    if r is None:
-        ecc = "        v{j} = c * (f - p) / (f - ECC * p)"
-    else:
-        ecc = ("        if f <= ELIN * p:\n"
-               "            v{j} = c * (f - p) / (f - ECC * p)\n"
-               "        else:\n"
-               "            fr = ELIN * p\n"
-               "            v{j} = c * (fr - p) / (fr - ECC * p) + c * OME * p / (fr - ECC * p) ** 2 * (f - fr)")
-    a_fl = " * fl" if batch.hill.a_scales_with_length else ""
-    for j in range(n):
-        f0 = float(batch.f0[j])
-        l_fo = float(batch.l_fo[j])
-        h = float(batch.thickness[j])
-        ns.update({f"LFMIN{j}": h * (1.0 + 1e-9) + 1e-12, f"H{j}": h, f"LTS{j}": float(batch.l_ts[j]),
-                   f"KT{j}": float(batch.k_t[j]), f"ILFO{j}": 1.0 / l_fo, f"F0{j}": f0,
-                   f"PFL{j}": 1e-9 * f0, f"AZ{j}": float(batch.a_rel[j] * f0),
-                   f"B{j}": float(batch.b_rel[j] * l_fo), f"DFL{j}": 1e-12 * f0})
-        lines.append(_UNIT_TEMPLATE.format(j=j, fl_code=fl_code, a_fl=a_fl,
-                                           ecc_code=ecc.replace("{j}", str(j))).rstrip("\n"))
-        if ts is not None:
-            lines.append(f"    v{j} *= TS[{j}]")
-    lines.append("    return [" + ", ".join(f"v{j}" for j in range(n)) + "]")
-    code = "\n".join(lines) + "\n"
-    compiled = _RHS_CODE.get(code)
-    if compiled is None:
+        f0, l_fo, h = f0s[j], lfos[j], hs[j]
+        ns.update({f"LFMIN{j}": h * (1.0 + 1e-9) + 1e-12, f"H{j}": h, f"LTS{j}": ltss[j],
+                   f"KT{j}": kts[j], f"ILFO{j}": 1.0 / l_fo, f"F0{j}": f0,
+                   f"PFL{j}": 1e-9 * f0, f"AZ{j}": azs[j], f"B{j}": bs[j], f"DFL{j}": 1e-12 * f0})
+    # the source depends only on the structure: built and compiled once per structure
+    key = (n, batch.fl_kind, r is None, bool(batch.hill.a_scales_with_length), ts is None, prologue,
+           tuple(lmt_exprs), tuple(act_exprs), tuple(sorted(ns)))
+    cached = _RHS_CODE.get(key)
+    if cached is None:
+        code = _scalar_rhs_source(n, fl_code, r, batch.hill.a_scales_with_length, ts is not None,
+                                  prologue, lmt_exprs, act_exprs, ns)
         if len(_RHS_CODE) > 256:
             _RHS_CODE.clear()
-        compiled = _RHS_CODE[code] = compile(code, "<scalar_rhs>", "exec")
-    exec(compiled, ns)   # noqa: S102 - our own generated source; binds the constants as globals
+        cached = _RHS_CODE[key] = (code, compile(code, "<scalar_rhs>", "exec"))
+    code, compiled = cached
+    exec(compiled, ns)   # noqa: S102 - our own generated source; binds the constants as defaults
     rhs = ns["rhs"]
     rhs.source = code
     return rhs
@@ -720,6 +875,7 @@ def integrate_fibres(batch: MTUBatch, l_mt_fn: Callable, activation_fn: Callable
     ValueError
         If ``method`` is not one of the three.
     """
+    from scipy import integrate
     t_eval = np.asarray(t_eval, dtype=float)
     y0 = np.asarray(l_f0, dtype=float)
     if method == "lsoda" and scalar is not None and y0.size <= SCALAR_MAX_UNITS:
@@ -760,6 +916,7 @@ def integrate_fibres(batch: MTUBatch, l_mt_fn: Callable, activation_fn: Callable
             out[k] = y
         return out
     if method == "reference":
+        from scipy.sparse import identity
         sol = integrate.solve_ivp(lambda t, y: rhs(y, t), (t_eval[0], t_eval[-1]), y0,
                                   method="Radau", t_eval=t_eval,
                                   rtol=1e-10 if rtol is None else rtol,
@@ -812,14 +969,14 @@ def _isokinetic_setup(params_list, velocities_dps, start_deg, end_deg):
         # is t·TS[j] (time_scale) plus offset_s[j] (the hold phase of isokinetic_batch)
         off = np.zeros(start.size) if offset_s is None else np.asarray(offset_s, dtype=float)
         pro, lmt = [], []
-        ns = {"IACT": [float(a) for a in np.broadcast_to(act, start.shape)]}
+        ns = {f"IA{j}": float(a) for j, a in enumerate(np.broadcast_to(act, start.shape))}
         for j in range(start.size):
             ns.update({f"QS{j}": float(start_r[j]), f"QW{j}": float(omega_r[j]), f"QO{j}": float(off[j]),
                        f"QE{j}": float(end_r[j]), f"QB{j}": float(base[j]), f"QC{j}": float(c0[j]),
                        f"QK{j}": float(k1[j]), f"QL{j}": float(k2[j])})
-            pro.append(f"q{j} = max(QS{j} - QW{j} * (t * TS[{j}] + QO{j}), QE{j})")
+            pro += [f"q{j} = QS{j} - QW{j} * (t * TS{j} + QO{j})", f"if q{j} < QE{j}:", f"    q{j} = QE{j}"]
             lmt.append(f"QB{j} + q{j} * (QC{j} + q{j} * (QK{j} + q{j} * QL{j}))")
-        return "\n".join(pro), lmt, [f"IACT[{j}]" for j in range(start.size)], ns
+        return "\n".join(pro), lmt, [f"IA{j}" for j in range(start.size)], ns
 
     l_mt.scalar = scalar
     return batch, knee_deg, l_mt, act, arm
@@ -886,14 +1043,15 @@ def isokinetic_torque(params, velocities_dps, start_deg=90.0, read_deg=60.0, end
     sub = [plist[i] for i in moving]
     start = np.broadcast_to(np.asarray(start_deg, dtype=float), vel.shape)[moving]
     batch, knee_deg, l_mt, act, arm = _isokinetic_setup(sub, vel[moving], start, end_deg)
-    eq = isometric_equilibrium(batch, l_mt(0.0), act)
+    l_f0 = _equilibrium_force(batch, l_mt(0.0), act)[0]
     if read_deg <= end_deg or np.any(start <= read_deg):
         raise ValueError("need start_deg > read_deg > end_deg")
     t_read = (start - read_deg) / np.abs(vel[moving])
     t_units = np.repeat(t_read, 2)
     # normalised time: every contraction reaches read_deg at s = 1, before any end-of-range kink
-    sol = integrate_fibres(batch, l_mt, lambda t: act, [0.0, 1.0], eq["fibre_length"], method,
-                           rtol, atol, time_scale=t_units, scalar=l_mt.scalar())
+    sol = integrate_fibres(batch, l_mt, lambda t: act, [0.0, 1.0], l_f0, method,
+                           rtol, atol, time_scale=t_units,
+                           scalar=l_mt.scalar() if t_units.size <= SCALAR_MAX_UNITS else None)
     st = mtu_state(batch, sol[-1], l_mt(t_units), act)
     torque = (st["tendon_force"] * arm(np.full(t_units.shape, float(read_deg)))).reshape(-1, 2).sum(axis=1)
     out[moving] = torque
@@ -972,7 +1130,7 @@ def isokinetic_contraction(params: QuadricepsParams, velocity_dps: float, start_
     batch, knee_deg, l_mt, act, arm = _isokinetic_setup([params], [velocity_dps], [start_deg], end_deg)
     t = np.arange(0.0, duration_s + 0.5 / sample_hz, 1.0 / sample_hz)
     if initial == "equilibrium":
-        l0 = isometric_equilibrium(batch, l_mt(0.0), act)["fibre_length"]
+        l0 = _equilibrium_force(batch, l_mt(0.0), act)[0]
     elif initial == "optimal":
         l0 = batch.l_fo.copy()
     else:
@@ -1042,21 +1200,22 @@ def isokinetic_batch(params, velocities_dps, duration_s=1.0, start_deg=90.0, end
     plist = _as_list(params, vel.size)
     start = np.broadcast_to(np.asarray(start_deg, dtype=float), vel.shape)
     batch, knee_deg, l_mt, act, arm = _isokinetic_setup(plist, vel, start, end_deg)
-    y0 = isometric_equilibrium(batch, l_mt(0.0), act)["fibre_length"]
+    y0 = _equilibrium_force(batch, l_mt(0.0), act)[0]
     t_move = np.minimum((start - end_deg) / vel, duration_s)
     t_hold = duration_s - t_move
     s = np.linspace(0.0, 1.0, n_out)
     tm = np.repeat(t_move, 2)
     th = np.repeat(t_hold, 2)
     move = integrate_fibres(batch, l_mt, lambda t: act, s, y0, method, rtol, atol, time_scale=tm,
-                            scalar=l_mt.scalar())
+                            scalar=l_mt.scalar() if tm.size <= SCALAR_MAX_UNITS else None)
     hold_needed = np.any(th > 0)
     if hold_needed:
         # hold phase: t = t_move + (s' ) * t_hold, s' in [0, 1]; a unit with no hold stays put
         def l_mt_hold(t):
             return l_mt(tm + t)
         hold = integrate_fibres(batch, l_mt_hold, lambda t: act, s, move[-1], method, rtol, atol,
-                                time_scale=th, scalar=l_mt.scalar(tm))
+                                time_scale=th,
+                                scalar=l_mt.scalar(tm) if tm.size <= SCALAR_MAX_UNITS else None)
     sols, times = [move], [s[:, None] * tm]
     if hold_needed:
         sols.append(hold[1:])
