@@ -23,10 +23,12 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 
+from threadpoolctl import threadpool_limits
+
 from .tables import UserError
 
 __all__ = ["Crashed", "DaskExecutor", "Executor", "PoolExecutor", "Progress", "SerialExecutor",
-           "available_cores", "cpu_seconds", "make_executor"]
+           "available_cores", "cpu_seconds", "make_executor", "one_blas_thread"]
 
 
 @dataclass(frozen=True)
@@ -34,6 +36,15 @@ class Crashed:
     """An item whose worker died twice (the message says how)."""
 
     message: str
+
+
+def one_blas_thread() -> None:
+    """Limit BLAS to one thread in this process (and the workers it forks).
+
+    A multi-threaded BLAS splits a dot product's sum by its thread count, so its last digits
+    would depend on the machine's cores and on the executor (Dask workers run with one thread);
+    the parallelism is the executor's, one unit per process."""
+    threadpool_limits(limits=1, user_api="blas")
 
 
 def cpu_seconds() -> float:
@@ -174,6 +185,7 @@ class PoolExecutor(Executor):
 
 
 def _dask_call(task, shared, item):
+    one_blas_thread()
     return task(shared, item)
 
 

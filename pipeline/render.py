@@ -27,30 +27,47 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import matplotlib
+import numpy as np
+import pandas as pd
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-from matplotlib.ticker import (AutoLocator, FixedFormatter, FixedLocator, MaxNLocator,  # noqa: E402
-                               NullLocator)
-from PIL import Image  # noqa: E402  (matplotlib's own dependency)
+from .tables import read_table
 
-from .tables import read_table  # noqa: E402
+if TYPE_CHECKING:
+    from types import ModuleType
 
-__all__ = ["UNITS", "FigureFile", "Report", "Tables", "column_label", "display_points", "format_p",
-           "format_values", "number_figures", "slug", "source_date", "split_unit"]
+    from matplotlib.figure import Figure
 
-# The same SVG ids and no dates inside the vector files: same tables, same bytes. SVG text stays
-# text (editable in a manuscript, and a third less time than glyph paths).
-matplotlib.rcParams["svg.hashsalt"] = "nmes"
-matplotlib.rcParams["svg.fonttype"] = "none"
-matplotlib.rcParams["savefig.dpi"] = 100
-# Titles at a fixed height above their axes: placing them around tick labels is redone at every
-# draw (the same place for every figure here, which has no ticks above an axes).
-matplotlib.rcParams["axes.titley"] = 1.0
+__all__ = ["HOLLOW", "UNITS", "FigureFile", "Report", "Tables", "column_label", "display_points",
+           "equal_runs", "format_p", "format_values", "number_figures", "pyplot", "slug",
+           "source_date", "split_unit"]
+
+#: Image resolution inside the vector files (none is rasterised today) [dots per inch].
+VECTOR_IMAGE_DPI = 100
+_configured = False
+
+
+def pyplot() -> ModuleType:
+    """``matplotlib.pyplot`` with the report's settings, imported on first use: matplotlib is a
+    fifth of a second or more to import, and most commands draw nothing. Every function that
+    draws calls this first."""
+    global _configured
+    import matplotlib
+    if not _configured:
+        matplotlib.use("Agg")
+        # The same SVG ids and no dates inside the vector files: same tables, same bytes. SVG
+        # text stays text (editable in a manuscript, and a third less time than glyph paths).
+        matplotlib.rcParams["svg.hashsalt"] = "nmes"
+        matplotlib.rcParams["svg.fonttype"] = "none"
+        matplotlib.rcParams["savefig.dpi"] = VECTOR_IMAGE_DPI
+        # Titles at a fixed height above their axes: placing them around tick labels is redone
+        # at every draw (the same place for every figure here, which has no ticks above an axes).
+        matplotlib.rcParams["axes.titley"] = 1.0
+        _configured = True
+    import matplotlib.pyplot as plt
+    return plt
+
 
 #: Unit suffixes of nmes's column names (docs/output-layout.md) and how a header shows them;
 #: the longest suffix that matches wins.
@@ -192,14 +209,31 @@ def display_points(x: np.ndarray, y: np.ndarray, n: int = 1600) -> tuple[np.ndar
     return x[keep], y[keep]
 
 
+#: The face of a hollow marker: transparent, so that markers of one colour are one colour for
+#: matplotlib, which then draws all of them in one call ("none" makes it draw them one by one,
+#: in Python, in each file: most of a scatter's time).
+HOLLOW = (0.0, 0.0, 0.0, 0.0)
+
+
+def equal_runs(values) -> list[slice]:
+    """The runs of equal consecutive values, in order: ``["a", "a", "b", "a"]`` → ``[0:2, 2:3,
+    3:4]``. One artist per run of a colour draws in the same order as one artist of many colours,
+    and an artist of one colour is drawn in one call."""
+    values = list(values)
+    starts = [i for i in range(len(values)) if i == 0 or values[i] != values[i - 1]]
+    return [slice(a, b) for a, b in zip(starts, starts[1:] + [len(values)])]
+
+
 class Tables:
     """Read-only access to one study's processed tables, each read once."""
 
     def __init__(self, directory: Path):
         self.directory = Path(directory)
         self._cache: dict[str, pd.DataFrame | None] = {}
+        self.read: dict[str, None] = {}     # files read, in order: a report section's inputs
 
     def get(self, name: str) -> pd.DataFrame | None:
+        self.read[f"{name}.parquet"] = None
         if name not in self._cache:
             self._cache[name] = read_table(self.directory, name)
         return self._cache[name]
@@ -209,6 +243,7 @@ class Tables:
 
     def document(self, name: str) -> dict:
         """A JSON file of the processed folder (``settings.json``, ``provenance.json``), or {}."""
+        self.read[name] = None
         path = self.directory / name
         return json.loads(path.read_text()) if path.is_file() else {}
 
@@ -244,23 +279,169 @@ def number_figures(body: str, figures: list[FigureFile], offset: int
             [dataclasses.replace(f, number=offset + f.number) for f in figures])
 
 
-def _svg_bytes(fig) -> bytes:
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="svg", metadata={"Date": None})
-    return buffer.getvalue()
+class _ThreeRenderers:
+    """One draw of a figure into the SVG, the PDF and the Agg (PNG) renderer.
+
+    The figure is drawn in points (72 per inch, the vector files' unit); every drawing call goes
+    to the SVG and PDF renderers as it is and to the Agg renderer scaled to its pixels, and every
+    question (text extents, canvas size) is answered by the PDF renderer. Much of a draw is the
+    artists' own work (ticks, text layout, legends), not the renderers': one draw instead of
+    three is a third less time. The PDF is the bytes ``savefig`` writes; in the SVG and PNG,
+    text sits where the PDF's font metrics put it (SVG anchors move by thousandths of a point,
+    PNG text by a pixel or two). A call without a translation for Agg (an image, TeX, an Agg
+    filter) sets :attr:`agg_ok` false, and the PNG is then drawn again on its own.
+    """
+
+    def __init__(self, svg, pdf, agg, pixels_per_point: float):
+        from matplotlib.transforms import Affine2D
+        self._svg, self._pdf, self._agg = svg, pdf, agg
+        self._k = pixels_per_point
+        self._scale = Affine2D().scale(pixels_per_point)
+        self.agg_ok = True
+
+    def __getattr__(self, name: str):     # looked up once per name (kept in __dict__)
+        pdf = getattr(self._pdf, name)
+        if name.startswith("draw_") or name in ("start_filter", "stop_filter"):
+            self.agg_ok = False         # drawn (or filtered) in the vector files only
+        if name.startswith("draw_") or name in ("open_group", "close_group"):
+            svg = getattr(self._svg, name)
+
+            def both(*args, **kwargs):
+                svg(*args, **kwargs)    # first: the PDF renderer may fill in a missing colour
+                return pdf(*args, **kwargs)
+            self.__dict__[name] = both
+        else:
+            self.__dict__[name] = pdf   # a question or a setting
+        return self.__dict__[name]
+
+    def _agg_gc(self, gc):
+        """A copy of ``gc`` with its clip box and clip path in Agg's pixels."""
+        from matplotlib.backend_bases import GraphicsContextBase
+        from matplotlib.transforms import TransformedPath
+        out = GraphicsContextBase()
+        out.copy_properties(gc)
+        box = gc.get_clip_rectangle()
+        if box is not None:
+            out.set_clip_rectangle(box.transformed(self._scale))
+        path, transform = gc.get_clip_path()
+        if path is not None:
+            out.set_clip_path(TransformedPath(path, transform + self._scale))
+        return out
+
+    def draw_path(self, gc, path, transform, rgbFace=None):
+        self._svg.draw_path(gc, path, transform, rgbFace)
+        self._pdf.draw_path(gc, path, transform, rgbFace)
+        self._agg.draw_path(self._agg_gc(gc), path, transform + self._scale, rgbFace)
+
+    def draw_markers(self, gc, marker_path, marker_trans, path, trans, rgbFace=None):
+        self._svg.draw_markers(gc, marker_path, marker_trans, path, trans, rgbFace)
+        self._pdf.draw_markers(gc, marker_path, marker_trans, path, trans, rgbFace)
+        self._agg.draw_markers(self._agg_gc(gc), marker_path, marker_trans + self._scale, path,
+                               trans + self._scale, rgbFace)
+
+    def draw_path_collection(self, gc, master_transform, paths, all_transforms, offsets,
+                             offset_trans, *rest, **kwargs):
+        # each path: all_transforms[i], then master_transform, then shifted by its offset
+        # through offset_trans; scaling the last two scales the whole
+        for renderer in (self._svg, self._pdf):
+            renderer.draw_path_collection(gc, master_transform, paths, all_transforms, offsets,
+                                          offset_trans, *rest, **kwargs)
+        self._agg.draw_path_collection(self._agg_gc(gc), master_transform + self._scale, paths,
+                                       all_transforms, offsets, offset_trans + self._scale,
+                                       *rest, **kwargs)
+
+    def draw_quad_mesh(self, gc, master_transform, mesh_width, mesh_height, coordinates,
+                       offsets, offset_trans, *rest):
+        for renderer in (self._svg, self._pdf):
+            renderer.draw_quad_mesh(gc, master_transform, mesh_width, mesh_height, coordinates,
+                                    offsets, offset_trans, *rest)
+        self._agg.draw_quad_mesh(self._agg_gc(gc), master_transform + self._scale, mesh_width,
+                                 mesh_height, coordinates, offsets, offset_trans + self._scale,
+                                 *rest)
+
+    def draw_gouraud_triangles(self, gc, triangles_array, colors_array, transform):
+        self._svg.draw_gouraud_triangles(gc, triangles_array, colors_array, transform)
+        self._pdf.draw_gouraud_triangles(gc, triangles_array, colors_array, transform)
+        self._agg.draw_gouraud_triangles(self._agg_gc(gc), triangles_array, colors_array,
+                                         transform + self._scale)
+
+    # Text arrives placed for the PDF (y up: its flipy() is False); SVG's and Agg's y runs down.
+    def draw_text(self, gc, x, y, s, prop, angle, ismath=False, mtext=None):
+        self._svg.draw_text(gc, x, self._svg.height - y, s, prop, angle, ismath, mtext)
+        self._pdf.draw_text(gc, x, y, s, prop, angle, ismath, mtext)
+        if ismath == "TeX":
+            self.agg_ok = False
+        else:
+            self._agg.draw_text(self._agg_gc(gc), x * self._k, self._agg.height - y * self._k,
+                                s, prop, angle, ismath, mtext)
+
+    def draw_tex(self, gc, x, y, s, prop, angle, *, mtext=None):
+        self.agg_ok = False
+        self._svg.draw_tex(gc, x, self._svg.height - y, s, prop, angle, mtext=mtext)
+        self._pdf.draw_tex(gc, x, y, s, prop, angle, mtext=mtext)
+
+    def finalize(self):
+        self._svg.finalize()
+        self._pdf.finalize()
 
 
-def _pdf_bytes(fig) -> bytes:
+def _png_base64(rgb: np.ndarray) -> str:
+    """Pixels as a palette PNG, base64."""
+    from PIL import Image           # matplotlib's own dependency
+    image = Image.fromarray(rgb)
+    # 64 colours without dithering: line art loses nothing visible and three quarters of its
+    # bytes (octree: a tenth of median cut's time)
+    small = image.quantize(colors=64, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
+    out = io.BytesIO()
+    small.save(out, format="png")
+    return base64.b64encode(out.getvalue()).decode("ascii")
+
+
+def _draw(fig: Figure, dpi: int) -> tuple[str, int, int, bytes, bytes]:
+    """The figure drawn once (:class:`_ThreeRenderers`): the PNG at ``dpi`` (base64, width and
+    height in pixels), the SVG and the PDF (no date in either; ``SOURCE_DATE_EPOCH`` as the
+    PDF's if set)."""
+    from matplotlib.backends.backend_agg import RendererAgg
+    from matplotlib.backends.backend_mixed import MixedModeRenderer
+    from matplotlib.backends.backend_pdf import PdfFile, RendererPdf
+    from matplotlib.backends.backend_svg import RendererSVG
     date = source_date()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="pdf", metadata={"CreationDate": date, "ModDate": date})
-    return buffer.getvalue()
+    width_in, height_in = fig.get_size_inches()
+    svg_text, pdf_data = io.StringIO(), io.BytesIO()
+    old_dpi = fig.dpi
+    try:
+        fig.dpi = dpi
+        width_px, height_px = fig.canvas.get_width_height(physical=True)   # as Agg's canvas
+        fig.dpi = 72
+        pdf_file = PdfFile(pdf_data, metadata={"CreationDate": date, "ModDate": date})
+        pdf_file.newPage(width_in, height_in)
+        pdf = RendererPdf(pdf_file, VECTOR_IMAGE_DPI, height_in, width_in)
+        svg = RendererSVG(width_in * 72, height_in * 72, svg_text, image_dpi=VECTOR_IMAGE_DPI,
+                          metadata={"Date": None})
+        agg = RendererAgg(width_px, height_px, dpi)
+        agg.clear()
+        three = _ThreeRenderers(svg, pdf, agg, dpi / 72)
+        renderer = MixedModeRenderer(fig, width_in, height_in, VECTOR_IMAGE_DPI, three)
+        fig.draw(renderer)
+        renderer.finalize()
+        pdf_file.finalize()
+        pdf_file.close()
+        if not three.agg_ok:        # the PNG on its own, as matplotlib draws it
+            fig.dpi = dpi
+            fig.canvas.draw()
+            agg = fig.canvas.get_renderer()
+    finally:
+        fig.dpi = old_dpi
+    rgb = np.asarray(agg.buffer_rgba())[..., :3]
+    return (_png_base64(rgb), rgb.shape[1], rgb.shape[0], svg_text.getvalue().encode("utf-8"),
+            pdf_data.getvalue())
 
 
-def _fewer_ticks(fig) -> None:
+def _fewer_ticks(fig: Figure) -> None:
     """At most about five labelled ticks on an axis that matplotlib places by itself (its
     AutoLocator picks up to ten on a long axis): legible at the displayed size, and tick text
     is most of a figure's drawing time."""
+    from matplotlib.ticker import AutoLocator, MaxNLocator
     for ax in fig.axes:
         for axis in (ax.xaxis, ax.yaxis):
             locator = axis.get_major_locator()
@@ -268,35 +449,37 @@ def _fewer_ticks(fig) -> None:
                 axis.set_major_locator(MaxNLocator(nbins=5, steps=[1, 2, 2.5, 5, 10]))
 
 
-def _freeze_ticks(fig) -> None:
-    """Fix every axis's ticks and tick labels at what the last draw computed, so that the next
-    files are drawn the same without locating and formatting again (half their time)."""
+def _inside(low: float, high: float, value: float) -> bool:
+    """``value`` within [low, high] up to rounding (matplotlib's test for a tick to be drawn)."""
+    slack = (high - low) * 1e-10
+    return low - slack <= value <= high + slack
+
+
+def _freeze_ticks(fig: Figure) -> None:
+    """Fix every axis's ticks and tick labels, before the first draw, at those it would draw:
+    the locations its locator gives inside the view, labelled as its formatter labels all of
+    them. The layout engine and the draw then neither locate nor format again, and no tick is
+    made for a location outside the view (matplotlib makes one for each: a tenth of a figure's
+    time)."""
+    from matplotlib.ticker import FixedFormatter, FixedLocator, NullLocator
     for ax in fig.axes:
         for axis in (ax.xaxis, ax.yaxis):
+            transform = axis.get_transform()
+            low, high = sorted(float(v) for v in transform.transform(
+                np.asarray(axis.get_view_interval(), dtype=float)))
             for which in ("major", "minor"):
                 locator = getattr(axis, f"get_{which}_locator")()
-                formatter = getattr(axis, f"get_{which}_formatter")()
                 if isinstance(locator, NullLocator):
                     continue
-                locs = [float(v) for v in locator()]
+                formatter = getattr(axis, f"get_{which}_formatter")()
+                locs = [float(v) for v in getattr(axis, f"get_{which}ticklocs")()]
                 labels = formatter.format_ticks(locs)
-                fixed = FixedFormatter(labels)
+                shown = [i for i, v in enumerate(transform.transform(np.asarray(locs, dtype=float))
+                                                 if locs else []) if _inside(low, high, v)]
+                fixed = FixedFormatter([labels[i] for i in shown])
                 fixed.set_offset_string(formatter.get_offset())
-                getattr(axis, f"set_{which}_locator")(FixedLocator(locs))
+                getattr(axis, f"set_{which}_locator")(FixedLocator([locs[i] for i in shown]))
                 getattr(axis, f"set_{which}_formatter")(fixed)
-
-
-def _png_data(fig, dpi: int) -> tuple[str, int, int]:
-    """The figure as a palette PNG (base64), its width and height in pixels."""
-    fig.set_dpi(dpi)
-    fig.canvas.draw()               # the pixels themselves: no PNG encoded only to be decoded
-    image = Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3])
-    # 64 colours without dithering: line art loses nothing visible and three quarters of its
-    # bytes (octree: a tenth of median cut's time)
-    small = image.quantize(colors=64, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
-    out = io.BytesIO()
-    small.save(out, format="png")
-    return base64.b64encode(out.getvalue()).decode("ascii"), image.width, image.height
 
 
 class Report:
@@ -350,20 +533,21 @@ class Report:
         return SUBJECT_PALETTE[subjects.index(subject) % len(SUBJECT_PALETTE)]
 
     # --- builders -----------------------------------------------------------------------------
-    def figure(self, fig, name: str, caption: str, dpi: int = 90) -> str:
+    def figure(self, fig: Figure, name: str, caption: str, dpi: int = 90) -> str:
         """A numbered ``<figure>``: the PNG embedded, SVG and PDF kept for ``figures/``.
 
         ``name`` is a file-name stem (letters, digits and '-'); ``caption`` is HTML-escaped
         text saying what is shown, its units and n (backticks become code)."""
+        plt = pyplot()
         local = len(self.figures) + 1
+        _fewer_ticks(fig)
+        _freeze_ticks(fig)          # before laying out: its tick labels are the drawn ones
         engine = fig.get_layout_engine()
         if engine is not None:      # lay out once, not once per file: a third of the time
             engine.execute(fig)
-            fig.set_layout_engine("none")
-        _fewer_ticks(fig)
-        png, width, height = _png_data(fig, dpi)
-        _freeze_ticks(fig)
-        record = FigureFile(local, slug(name), caption, _svg_bytes(fig), _pdf_bytes(fig))
+            fig.set_layout_engine(None)
+        png, width, height, svg, pdf = _draw(fig, dpi)
+        record = FigureFile(local, slug(name), caption, svg, pdf)
         plt.close(fig)
         self.figures.append(record)
         number, stem = _NUMBER.format(local), _STEM.format(local) + "-" + record.name

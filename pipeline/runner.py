@@ -27,7 +27,7 @@ import pandas as pd
 
 from . import io as rawio
 from .cache import Cache, file_hash, frame_hash, key_of
-from .execute import Crashed, Executor, Progress, SerialExecutor, cpu_seconds
+from .execute import Crashed, Executor, Progress, SerialExecutor, cpu_seconds, one_blas_thread
 from .provenance import input_files, provenance
 from .qa import check, qa_rows, where_study
 from .registry import Stage
@@ -390,6 +390,7 @@ def run_stages(study: Study, stages: Sequence[Stage], processed_root: Path,
         # load_study refuses such names (a Problem on study.name); a Study built otherwise is a bug
         raise ValueError(f"study name {study.name!r} is not one folder name")
     final = Path(processed_root) / study.name
+    one_blas_thread()               # the same digits on any machine and executor
     with output_errors(final):
         check_output_folder(final, "processed")     # before the work, so a refusal costs nothing
         final.parent.mkdir(parents=True, exist_ok=True)

@@ -145,25 +145,30 @@ def _nudge_recording(path: Path) -> None:
 def test_cache_is_reused_where_nothing_changed_and_never_wrong(study_copy, tmp_path):
     study = study_copy(tmp_path / "s")
     cache = Cache(tmp_path / "cache")
-    ctx, processed = run(study, tmp_path / "cold", cache)
+    ctx, processed = run(study, tmp_path / "cold", cache, report=True)
     cold = digest(processed)
     stages = [s.name for s in all_stages()]
     n_sessions = ctx.study.trials.groupby(["subject", "session"]).ngroups
     assert cache.stats.misses.get("unit:read") == n_sessions and not cache.stats.hits
 
     cache.stats.__init__()
-    _, processed = run(study, tmp_path / "warm", cache)
+    _, processed = run(study, tmp_path / "warm", cache, report=True)
     assert digest(processed) == cold
+    assert digest(tmp_path / "warm" / "reports") == digest(tmp_path / "cold" / "reports")
+    n_sections = cache.stats.hits.pop("section")
     assert cache.stats.hits == {f"stage:{s}": 1 for s in stages} and not cache.stats.misses
 
     # a statistics setting: statistics rerun, nothing else; the result is a cold run's
     _edit_toml(study, "stats", "confidence = 0.9")
     cache.stats.__init__()
-    _, processed = run(study, tmp_path / "stats", cache)
+    _, processed = run(study, tmp_path / "stats", cache, report=True)
+    redrawn = cache.stats.misses.pop("section")       # the statistics' and the provenance's
     assert cache.stats.misses == {"stage:stats": 1}
+    assert 0 < redrawn < n_sections and cache.stats.hits.pop("section") == n_sections - redrawn
     assert set(cache.stats.hits) == {f"stage:{s}" for s in stages if s != "stats"}
-    _, fresh = run(study, tmp_path / "stats-cold", None)
+    _, fresh = run(study, tmp_path / "stats-cold", None, report=True)
     assert digest(processed) == digest(fresh)
+    assert digest(tmp_path / "stats" / "reports") == digest(tmp_path / "stats-cold" / "reports")
     changed = {name for name, sha in digest(processed).items() if cold.get(name) != sha}
     assert changed and all(n.startswith(("stats", "settings.json", "provenance.json"))
                            for n in changed), changed

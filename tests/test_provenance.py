@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import importlib.metadata
 import json
+import os
 import platform
 
 from .conftest import run_cli
@@ -45,7 +46,9 @@ def test_reruns_elsewhere_give_the_same_bytes_and_run_json_says_where(tiny_study
         assert (tmp_path / "a" / sub).read_bytes() == (tmp_path / "b" / sub).read_bytes(), sub
     run = json.loads((tmp_path / "b" / "r" / "tiny" / "run.json").read_text())
     assert run["processed"] == str((tmp_path / "b" / "p" / "tiny").resolve())
-    assert run["command"][-5:] == ["--processed", "b/p", "--reports", "b/r", "--quiet"]
+    # the cache's folder comes from NMES_CACHE (conftest) and is spelled out too
+    assert run["command"][3:8] == ["--processed", "b/p", "--reports", "b/r", "--quiet"]
+    assert run["command"][8:] == ["--cache", os.environ["NMES_CACHE"]]
     assert set(run["stage_seconds"]) == {"read", "biodex", "cycling", "model", "stats", "report"}
     assert "run.json" not in (tmp_path / "b" / "r" / "tiny" / "index.html").read_text()
 

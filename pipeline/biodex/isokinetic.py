@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import statsmodels.api as sm
 
 from ..signal import butterworth_zero_lag, runs, sample_rate_hz
 
@@ -77,6 +76,7 @@ def fit_weight(knee_deg: np.ndarray, torque_nm: np.ndarray, moving: np.ndarray,
     if use.sum() < 10:
         raise ValueError(f"only {int(use.sum())} moving samples between {range_deg[0]}° and "
                          f"{range_deg[1]}° to fit the weight torque")
+    import statsmodels.api as sm    # slow to import (~0.5 s): imported when a weight is fitted
     design = sm.add_constant(np.cos(np.deg2rad(theta[use])))
     result = sm.OLS(np.asarray(torque_nm, dtype=float)[use], design).fit()
     return WeightFit(float(result.params[0]), float(result.params[1]), float(result.bse[0]),

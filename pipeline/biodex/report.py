@@ -8,14 +8,11 @@ from __future__ import annotations
 
 import html
 
-import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
-from matplotlib.lines import Line2D
-from matplotlib.patches import Patch
 
 from ..registry import KeyResult
-from ..render import Report, display_points, split_unit
+from ..render import Report, display_points, pyplot, split_unit
 
 __all__ = ["EVENT_STYLE", "TIMING_SUMMARY", "biodex_section", "flat_channels", "key_results",
            "plot_trace", "timing_summary", "zoomed_contraction"]
@@ -83,6 +80,8 @@ def _mark_levels(ax, c: pd.Series, t0: float, scale: float = 1.0) -> None:
 def _zoom(ax, t: np.ndarray, torque: np.ndarray, c: pd.Series, centre_column: str,
           span_ms: tuple[float, float], events: list) -> None:
     """Torque at full resolution around one stimulation edge, times in ms from that edge."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
     centre = c[centre_column]
     rel_ms = (t - centre) * 1000.0
     inside = (rel_ms >= span_ms[0]) & (rel_ms <= span_ms[1])
@@ -146,6 +145,9 @@ def plot_trace(trace: pd.DataFrame, contractions: pd.DataFrame, title: str):
     -------
     matplotlib.figure.Figure
     """
+    plt = pyplot()
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
     t = trace["time_s"].to_numpy(dtype=float)
     torque = trace["torque_nm"].to_numpy(dtype=float)
     t0 = t[0] if len(t) else 0.0
@@ -296,7 +298,7 @@ def _missing_cells(frame: pd.DataFrame, x: str, y: str) -> int:
 def _summary_figure(panels: int):
     # one or two panels with room on the right for the legend (fixed margins: faster than a
     # layout engine on each of the three saves)
-    fig, axes = plt.subplots(1, panels, figsize=(10, 3.6), squeeze=False)
+    fig, axes = pyplot().subplots(1, panels, figsize=(10, 3.6), squeeze=False)
     fig.subplots_adjust(left=0.07, right=0.87, bottom=0.14, top=0.96, wspace=0.27)
     return fig, list(axes[0])
 

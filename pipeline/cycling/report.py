@@ -4,17 +4,11 @@ from __future__ import annotations
 
 import html
 
-import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
-from matplotlib.cm import ScalarMappable
-from matplotlib.collections import LineCollection
-from matplotlib.colors import Normalize
-from matplotlib.lines import Line2D
-from matplotlib.ticker import MaxNLocator
 
 from ..registry import KeyResult
-from ..render import Report, display_points
+from ..render import HOLLOW, Report, display_points, equal_runs, pyplot
 
 __all__ = ["cycling_section", "key_results", "trace_figure"]
 
@@ -101,7 +95,7 @@ def trace_figure(trace: pd.DataFrame, title: str):
     right of the data, and flags that never occur are named there instead of drawn.
     """
     t = trace["time_s"].to_numpy(dtype=float)
-    fig, axes = plt.subplots(5, 1, figsize=(9.6, 8.4), sharex=True,
+    fig, axes = pyplot().subplots(5, 1, figsize=(9.6, 8.4), sharex=True,
                              gridspec_kw=dict(height_ratios=(1.2, 0.6, 1, 1, 1), left=0.1,
                                               right=0.72, bottom=0.065, top=0.955,
                                               hspace=0.14))
@@ -258,6 +252,8 @@ def _subject_session_legend(report: Report, target, subjects, markers: dict[str,
                             x: float, top: float = 1.0) -> None:
     """One legend right of the data, its upper left corner at (``x``, ``top``) (axes or
     figure fraction): the subjects' colours, then the sessions' markers."""
+    from matplotlib.lines import Line2D
+
     def header(text):
         return Line2D([], [], ls="", label=text)
     handles = [header("subject")]
@@ -281,7 +277,7 @@ def _sync_residuals(report: Report, trials: pd.DataFrame) -> str:
         return ""
     markers = _session_markers(trials)
     subjects = _subjects(report, ok)
-    fig, ax = plt.subplots(figsize=(8.8, 3.4))
+    fig, ax = pyplot().subplots(figsize=(8.8, 3.4))
     fig.subplots_adjust(left=0.08, right=0.82, bottom=0.14, top=0.96)
     sessions = [s for s in markers if s in set(ok["session"])]
     width = 0.8 / max(len(sessions), 1)
@@ -295,7 +291,7 @@ def _sync_residuals(report: Report, trials: pd.DataFrame) -> str:
             spread = (g["trial"].to_numpy() % 7 - 3) / 7 * width * 0.6   # fixed jitter
             values = g["sync_rms_ms"].to_numpy(float)
             ax.scatter(centre + spread, values, s=14, marker=markers[session],
-                       facecolors="none", edgecolors=report.subject_colour(subject),
+                       facecolors=HOLLOW, edgecolors=report.subject_colour(subject),
                        linewidths=0.8)
             if np.isfinite(values).any():
                 ax.hlines(np.nanmedian(values), centre - width * 0.4, centre + width * 0.4,
@@ -362,6 +358,8 @@ def _muscles(frame: pd.DataFrame) -> list[str]:
 
 def _colour_bar(fig, ax, norm, cmap, label: str) -> None:
     """A slim colour bar right of ``ax`` (inside the figure's fixed margins)."""
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.ticker import MaxNLocator
     cax = ax.inset_axes([1.02, 0.0, 0.045, 1.0])
     bar = fig.colorbar(ScalarMappable(norm, cmap), cax=cax)
     bar.set_label(label, fontsize=LABEL_PT, labelpad=2)
@@ -388,6 +386,7 @@ def _rows_of(torque: pd.DataFrame | None, trial_ids) -> pd.DataFrame | None:
 def _profile_lines(ax, bins: np.ndarray, curves: np.ndarray, values: np.ndarray, cmap,
                    norm) -> None:
     """Each row of ``curves`` against ``bins`` as one collection, coloured by ``values``."""
+    from matplotlib.collections import LineCollection
     segments = np.stack([np.broadcast_to(bins, curves.shape), curves], axis=-1)
     ax.add_collection(LineCollection(segments, colors=cmap(norm(values)), linewidths=0.9))
     ax.autoscale_view()
@@ -404,6 +403,8 @@ def _profile_figure(report: Report, torque: pd.DataFrame | None,
     if not len(sweep):
         return ""
     bins = torque.columns.to_numpy(dtype=float)
+    plt = pyplot()
+    from matplotlib.colors import Normalize
     muscles = _muscles(sweep)
     fig, axes = plt.subplots(2, len(muscles), figsize=(9.8, 5.6), squeeze=False)
     fig.subplots_adjust(left=0.07, right=0.915, bottom=0.09, top=0.945, wspace=0.45,
@@ -470,7 +471,8 @@ def _power_vs_angles(report: Report, trials: pd.DataFrame) -> str:
     markers = _session_markers(trials)
     markers = {s: m for s, m in markers.items() if s in set(act["session"])}
     subjects = _subjects(report, act)
-    fig, axes = plt.subplots(2, len(muscles), figsize=(9.8, 5.6), squeeze=False)
+    from matplotlib.collections import LineCollection
+    fig, axes = pyplot().subplots(2, len(muscles), figsize=(9.8, 5.6), squeeze=False)
     fig.subplots_adjust(left=0.07, right=0.86, bottom=0.09, top=0.945, wspace=0.12,
                         hspace=0.38)
     for row, (kind, set_col, measured) in enumerate(SWEEPS):
@@ -482,20 +484,24 @@ def _power_vs_angles(report: Report, trials: pd.DataFrame) -> str:
                 ["subject", "session", "shown"])
             x, y = g["shown"].to_numpy(float), g["mean_power_w"].to_numpy(float)
             colours = np.array([report.subject_colour(str(v)) for v in g["subject"]])
-            if "mean_power_ci95_w" in g:       # each trial's interval: one collection
+            if "mean_power_ci95_w" in g:       # each trial's interval: one line per colour run
                 ci = g["mean_power_ci95_w"].to_numpy(float)
-                bars = np.stack([np.stack([x, y - ci], 1), np.stack([x, y + ci], 1)], 1)
-                ax.add_collection(LineCollection(bars, colors=colours, linewidths=0.6))
+                for run in equal_runs(colours):
+                    gap = np.full(len(x[run]), np.nan)      # a break between the bars
+                    ax.plot(np.column_stack([x[run], x[run], gap]).ravel(),
+                            np.column_stack([y[run] - ci[run], y[run] + ci[run], gap]).ravel(),
+                            color=colours[run][0], lw=0.6, solid_capstyle="butt")
             runs = [h.index for _, h in g.groupby(["subject", "session"], sort=False)]
             where = pd.Series(np.arange(len(g)), index=g.index)
             ax.add_collection(LineCollection(   # each subject's sweep in one session
                 [np.stack([x[where[i]], y[where[i]]], 1) for i in runs],
                 colors=[colours[where[i[0]]] for i in runs], linewidths=0.6))
             for session, marker in markers.items():
-                mine = (g["session"] == session).to_numpy()
-                if mine.any():
-                    ax.scatter(x[mine], y[mine], s=18, marker=marker, facecolors="none",
-                               edgecolors=colours[mine], linewidths=0.9)
+                mine = np.flatnonzero((g["session"] == session).to_numpy())
+                for run in equal_runs(colours[mine]):   # one colour each: drawn at once
+                    ax.scatter(x[mine[run]], y[mine[run]], s=18, marker=marker,
+                               facecolors=HOLLOW, edgecolors=colours[mine[run]][0],
+                               linewidths=0.9)
             ax.autoscale_view()
             _title(ax, f"{muscle}, {kind} sweep")
             ax.set_xlabel(f"measured {kind} angle [°]", fontsize=LABEL_PT)
@@ -531,6 +537,8 @@ def _fatigue(report: Report, fatigue: pd.DataFrame | None,
     subjects = _subjects(report, fatigue)
     prof = _rows_of(torque, fatigue["trial_id"])
     with_profiles = prof is not None and len(prof) > 0
+    plt = pyplot()
+    from matplotlib.colors import Normalize
     fig, axes = plt.subplots(1, 2 if with_profiles else 1, figsize=(9.6, 3.4), squeeze=False)
     fig.subplots_adjust(left=0.075, right=0.9 if with_profiles else 0.85, bottom=0.15,
                         top=0.91, wspace=0.42)

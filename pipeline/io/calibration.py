@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
 from ._text import read_payload  # gzip and empty-file handling shared with the other readers
 from .errors import RawFormatError
@@ -106,6 +105,7 @@ def fit_line(channel: str, known: np.ndarray, reading: np.ndarray) -> ChannelFit
     ChannelFit
         Slope, intercept, R² and ``n``.
     """
+    from scipy import stats         # slow to import (~0.7 s): imported when a table is read
     result = stats.linregress(reading, known)
     return ChannelFit(channel, float(result.slope), float(result.intercept),
                       float(result.rvalue**2), int(len(known)))

@@ -12,15 +12,17 @@ Each figure has its own ``<h3>``; subjects keep their report colour (:meth:`Repo
 from __future__ import annotations
 
 import html
+from typing import TYPE_CHECKING
 
-import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
-from matplotlib.lines import Line2D
 
 from ..registry import KeyResult
-from ..render import Report, format_values
+from ..render import Report, format_values, pyplot
 from .compare import CURVE_LABEL
+
+if TYPE_CHECKING:
+    from matplotlib.lines import Line2D
 
 __all__ = ["key_results", "model_section"]
 
@@ -79,6 +81,7 @@ def _mean(values) -> float:
 
 
 def _legend_handles(colours: dict[str, str]) -> list[Line2D]:
+    from matplotlib.lines import Line2D
     subjects = [Line2D([], [], color=c, marker="o", ms=4, lw=1.2, label=s)
                 for s, c in colours.items()]
     styles = [Line2D([], [], color="#555", marker="o", ls="none", ms=4, label="measured"),
@@ -93,7 +96,7 @@ def _measured_vs_model_fig(curve: pd.DataFrame, x: str, colours: dict[str, str],
                            ylabel: str, titles: tuple[str, str]):
     """Two panels (literature, fitted constants): each subject's measured points and model line
     in its colour; the model line dashed (literature) or solid (fitted)."""
-    fig, axes = plt.subplots(1, 2, figsize=(9.4, 3.5), sharey=True, layout="constrained")
+    fig, axes = pyplot().subplots(1, 2, figsize=(9.4, 3.5), sharey=True, layout="constrained")
     for ax, variant, title in zip(axes, ("literature", "fitted"), titles):
         common = _common_line(curve, x, f"{variant}_normalised")
         for s, colour in colours.items():
@@ -255,7 +258,7 @@ def _constants_html(report: Report, params: pd.DataFrame) -> str:
 # --------------------------------------------------------------------------- model curves
 
 def _curves_fig(curves: pd.DataFrame):
-    fig, axes = plt.subplots(1, 2, figsize=(9.4, 3.6), layout="constrained")
+    fig, axes = pyplot().subplots(1, 2, figsize=(9.4, 3.6), layout="constrained")
     arm = curves[curves["curve"] == "moment_arm"]
     # the per-subject fits and the first interaction steps keep the literature arm
     for variant, label, style in (
@@ -299,7 +302,7 @@ def _curves_html(report: Report, curves: pd.DataFrame) -> str:
 # --------------------------------------------------------------------------- interaction
 
 def _interaction_fig(pred: pd.DataFrame, curves: pd.DataFrame, steps: pd.DataFrame):
-    fig, axes = plt.subplots(1, 2, figsize=(9.4, 3.9), layout="constrained")
+    fig, axes = pyplot().subplots(1, 2, figsize=(9.4, 3.9), layout="constrained")
     for ax, curve, x in ((axes[0], "torque_angle", "angle_deg"),
                          (axes[1], "torque_velocity", "velocity_dps")):
         d = pred[pred["curve"] == curve]
@@ -410,8 +413,9 @@ def _cycling_picks(agree: pd.DataFrame, subjects: list[str], per_muscle: int
 def _cycling_fig(prof: pd.DataFrame, agree: pd.DataFrame, picks: dict[str, list[str]],
                  colours: dict[str, str]):
     """Measured vs modelled crank torque: one row per muscle group, one panel per trial."""
+    from matplotlib.lines import Line2D
     cols = max(len(p) for p in picks.values())
-    fig, axes = plt.subplots(len(picks), cols, figsize=(9.4, 2.35 * len(picks) + 0.5),
+    fig, axes = pyplot().subplots(len(picks), cols, figsize=(9.4, 2.35 * len(picks) + 0.5),
                              squeeze=False, sharex=True, layout="constrained")
     r_of = agree.set_index(["trial_id", "variant"])["pearson_r"]
     shown = prof[prof["trial_id"].isin([t for p in picks.values() for t in p])]
@@ -531,7 +535,7 @@ def model_section(report: Report) -> str | None:
              "Normalised curves: measured ÷ the subject's maximum (torque–angle) or ÷ its isometric "
              "torque at 60° (torque–velocity); the model on the same scale. In every figure the "
              "literature model is dashed and the fitted model solid.</p>"]
-    with plt.rc_context(STYLE):
+    with pyplot().rc_context(STYLE):
         if len(pred):
             parts.append(_torque_angle_html(report, pred))
             parts.append(_torque_velocity_html(report, pred))

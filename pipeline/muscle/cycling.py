@@ -42,7 +42,8 @@ from typing import Mapping
 import numpy as np
 import pandas as pd
 
-from .params import ActivationParams, CyclingParams, MTUParams
+from .curves import _delp_parts, _sarcomere_points
+from .params import ActivationParams, CyclingParams, MTUParams, SarcomereParams
 from .quadriceps import _equilibrium_force
 from .quadriceps import (SCALAR_MAX_UNITS, MTUBatch, compile_scalar_rhs, integrate_fibres,
                          isometric_equilibrium, knee_moment_arm_integral_m, knee_moment_arm_m,
@@ -500,7 +501,6 @@ def _batch_fl(kind: str, sarcomere):
     the generated scalar code's to rounding: re-expanded on uniform cells that each lie in one
     piece, the knots being multiples of 2.5e-4 from the first) or the sarcomere curve."""
     if kind == "delp":
-        from .curves import _delp_parts
         kn = _delp_parts()["x"]
         coef = _delp_parts()["c"]                             # (4, pieces): t³ … t⁰
         # every knot is a multiple of DX from the first, so each cell of a uniform table lies
@@ -531,8 +531,6 @@ def _batch_fl(kind: str, sarcomere):
             return np.maximum(v, 0.0) * (x == xc)
         return fl
     if kind == "sarcomere":
-        from .curves import _sarcomere_points
-        from .params import SarcomereParams
         sx, sy = _sarcomere_points(sarcomere or SarcomereParams())
         ss = np.diff(sy) / np.diff(sx)
 

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import functools
 import math
-from bisect import bisect_right
+from bisect import bisect_left, bisect_right
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -404,7 +404,6 @@ def _illinois_scalar(batch: MTUBatch, l_mt: list, act: list, tol_m: float, max_i
     correctly rounded square root, so the same numbers), the units in lockstep with the same
     stopping rule. The force–length factor as ``curves._delp`` (Delp's natural cubic spline) or
     as ``numpy.interp`` evaluates the sarcomere curve (``curves.sarcomere_force_length``)."""
-    from bisect import bisect_left, bisect_right
     n = len(l_mt)
     f0, k_t, l_ts = batch.f0.tolist(), batch.k_t.tolist(), batch.l_ts.tolist()
     h2 = (batch.thickness * batch.thickness).tolist()

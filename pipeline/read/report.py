@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import html
 
-import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from ..render import Report, display_points
+from ..render import Report, display_points, pyplot
 
 __all__ = ["inventory_section", "signals_section"]
 
@@ -22,9 +21,41 @@ def _channel_label(computer: str, channel: str) -> str:
     return channel if computer == "main" else f"C1 {channel}"
 
 
-def _session_figure(report: Report, session: str, frame: pd.DataFrame):
+def _panels(shape: tuple[int, int], height: float, made: dict):
+    """A figure of ``shape`` (rows, columns) panels sharing x, with fixed margins. One made for
+    an earlier session (``made``, by shape) is emptied and used again, drawing the same bytes as
+    a new one: the sessions share two or three shapes, and making axes and their ticks is a
+    tenth of this section's time."""
+    plt = pyplot()
+    key = shape
+    if key not in made:
+        fig, axes = plt.subplots(*shape, figsize=(10, height), squeeze=False, sharex=True)
+        # fixed margins: a layout engine over a dozen axes costs seconds per figure
+        fig.subplots_adjust(left=0.09, right=0.985, top=1 - 0.55 / height, bottom=0.5 / height,
+                            hspace=0.55, wspace=0.25)
+        made[key] = fig, axes
+        return fig, axes
+    fig, axes = made[key]
+    for legend in list(fig.legends):
+        legend.remove()
+    for row, line in enumerate(axes):
+        for ax in line:
+            for collection in list(ax.collections):
+                collection.remove()
+            ax.set_visible(True)
+            ax.set_xscale("linear")     # the default locators and formatters again
+            ax.set_yscale("linear")
+            ax.relim()                  # no data: limits from what is drawn next
+            ax.autoscale(True)
+            ax.set_xlabel("")
+            ax.xaxis.set_tick_params(labelbottom=row == shape[0] - 1)   # as subplots sets it
+    return fig, axes
+
+
+def _session_figure(report: Report, session: str, frame: pd.DataFrame, made: dict):
     """One panel per channel that varies, each subject's trial in the subject's colour; returns
-    (figure or None, the constant channels, the channels without a valid sample)."""
+    (figure or None, the constant channels, the channels without a valid sample). ``made``:
+    the figures of earlier sessions, by shape (:func:`_panels`)."""
     keys = list(frame[["computer", "channel"]].drop_duplicates().itertuples(index=False,
                                                                           name=None))
     values = frame.groupby(["computer", "channel"], sort=False)["value"]
@@ -34,19 +65,24 @@ def _session_figure(report: Report, session: str, frame: pd.DataFrame):
     drawn = [k for k in keys if k not in flat and k not in absent]
     if not drawn:
         return None, flat, absent
+    plt = pyplot()
+    from matplotlib.collections import LineCollection
     n_cols = 2 if len(drawn) > 3 else 1
     n_rows = -(-len(drawn) // n_cols)
     height = 1.35 * n_rows + 0.9
-    fig, axes = plt.subplots(n_rows, n_cols, figsize=(10, height), squeeze=False, sharex=True)
-    # fixed margins: a layout engine over a dozen axes costs seconds per figure
-    fig.subplots_adjust(left=0.09, right=0.985, top=1 - 0.55 / height, bottom=0.5 / height,
-                        hspace=0.55, wspace=0.25)
+    fig, axes = _panels((n_rows, n_cols), height, made)
     subjects = list(frame["subject"].unique())
     for ax, (computer, channel) in zip(axes.ravel(), drawn):
         part = frame[(frame["computer"] == computer) & (frame["channel"] == channel)]
+        lines, colours = [], []
         for subject, g in part.groupby("subject", sort=False):
             x, y = display_points(g["time_s"].to_numpy(), g["value"].to_numpy(), 700)
-            ax.plot(x, y, lw=0.6, color=report.subject_colour(subject), label=subject)
+            lines.append(np.column_stack([x, y]))
+            colours.append(report.subject_colour(subject))
+        # one artist per panel, not one per subject: the subjects in order, drawn as lines are
+        # (projecting caps, round joins)
+        ax.add_collection(LineCollection(lines, colors=colours, linewidths=0.6,
+                                         capstyle="projecting", joinstyle="round"))
         unit = part["unit"].iloc[0]
         low, high = float(np.nanmin(part["value"])), float(np.nanmax(part["value"]))
         floor = MIN_SPAN.get(unit, 0.0)
@@ -76,9 +112,10 @@ def signals_section(report: Report) -> str | None:
     parts = ["<h2>Raw signals</h2><p>For each session, the first readable trial of each subject "
              "(table <code>signal_previews</code>): every calibrated channel, one colour per "
              "subject, reduced for display to each interval's minimum and maximum.</p>"]
+    made: dict = {}
     for session, frame in previews.groupby("session", sort=False):
         trials = list(frame["trial_id"].unique())
-        fig, flat, absent = _session_figure(report, session, frame)
+        fig, flat, absent = _session_figure(report, session, frame, made)
         parts.append(f"<h3>Raw signals: {html.escape(session)}</h3>")
         if absent:
             names = ", ".join(_channel_label(c, ch) for c, ch in absent)

@@ -20,12 +20,13 @@ from pathlib import Path
 
 import pandas as pd
 
+from ..cache import file_hash, key_of
 from ..render import FigureFile, Report, Tables, number_figures, slug, source_date
 from ..stages import all_stages
 from ..tables import (atomic_write_bytes, atomic_write_text, check_output_folder,
                       claim_output_folder, is_figure_file, output_errors)
 from .glossary import definition
-from .references import link_citations, references_html
+from .references import SEED_HINT as _SEED_HINT, link_citations, references_html
 
 __all__ = ["build_report", "key_results_section", "overview_section", "provenance_section",
            "qa_section", "sections"]
@@ -175,6 +176,9 @@ def sections() -> list:
 
 _HEADING = re.compile(r"<h([234])(?:\s+id=['\"]([^'\"]+)['\"])?>(.*?)</h\1>", re.S)
 _TAG = re.compile(r"(<[^>]+>)")
+_TAG_NAME = re.compile(r"</?([a-zA-Z0-9]+)")
+_TABLE = re.compile(r"(<table\b.*?</table>)", re.S)
+_CODE = re.compile(r"`([^`]+)`")
 _SKIP = {"code", "a", "script", "style", "title"}
 
 
@@ -182,25 +186,31 @@ def _prose(body: str) -> str:
     """Backticked text as code and citations as links (seeds everywhere, methods outside
     tables), in text outside tags, code and links."""
     out, skipping, tables = [], [], 0
-    for piece in _TAG.split(body):
-        if piece.startswith("<"):
-            name = re.match(r"</?([a-zA-Z0-9]+)", piece)
-            tag = name.group(1).lower() if name else ""
-            if tag == "table":
-                tables += -1 if piece.startswith("</") else 1
-            if tag in _SKIP and not piece.endswith("/>"):
-                if piece.startswith("</"):
-                    if skipping and skipping[-1] == tag:
-                        skipping.pop()
-                else:
-                    skipping.append(tag)
-            out.append(piece)
-        elif skipping or not piece:
-            out.append(piece)
-        else:
-            text = re.sub(r"`([^`]+)`", r"<code>\1</code>", piece)
-            # in tables only the seeds: a method named in every row is no news
-            out.append(link_citations(text, methods=not tables))
+    for chunk in _TABLE.split(body):
+        if chunk.startswith("<table") and not skipping:
+            text = _TAG.sub("\x00", chunk)   # the text pieces, kept apart
+            if "`" not in text and not _SEED_HINT.search(text):
+                out.append(chunk)   # a table with nothing to mark (most): as it is, at once
+                continue
+        for piece in _TAG.split(chunk):
+            if piece.startswith("<"):
+                name = _TAG_NAME.match(piece)
+                tag = name.group(1).lower() if name else ""
+                if tag == "table":
+                    tables += -1 if piece.startswith("</") else 1
+                if tag in _SKIP and not piece.endswith("/>"):
+                    if piece.startswith("</"):
+                        if skipping and skipping[-1] == tag:
+                            skipping.pop()
+                    else:
+                        skipping.append(tag)
+                out.append(piece)
+            elif skipping or not piece:
+                out.append(piece)
+            else:
+                text = _CODE.sub(r"<code>\1</code>", piece) if "`" in piece else piece
+                # in tables only the seeds: a method named in every row is no news
+                out.append(link_citations(text, methods=not tables))
     return "".join(out)
 
 
@@ -317,41 +327,78 @@ def _write_figures(folder: Path, figures: list[FigureFile]) -> None:
 _WORKER: dict = {}
 #: Sections of a few small tables and no figure.
 _LIGHT_SECTIONS = (key_results_section, overview_section, qa_section, provenance_section)
+#: The longest sections, longest first (CPU seconds on the example and on a full-scale study:
+#: raw signals 3.0 and 3.0, cycling 2.4 and 3.3, model 2.1 and 1.9, Biodex 1.1 and 1.1,
+#: statistics 0.8 and 1.1): started first, so that no long one starts last.
+_LONGEST = ("signals_section", "cycling_section", "model_section", "biodex_section",
+            "stats_section")
 
 
-def _build_section(index: int) -> tuple[str | None, list[FigureFile]]:
-    """Section ``index`` of :func:`sections`, with its own figures numbered from 1."""
-    report = Report(Tables(_WORKER["processed"]), _WORKER["href"], definition)
+def _files_key(processed: Path, names) -> dict[str, str]:
+    """SHA-256 of each named file of the processed folder (``absent`` when missing)."""
+    return {n: file_hash(processed / n) if (processed / n).is_file() else "absent" for n in names}
+
+
+def _build_section(index: int) -> tuple[str | None, list[FigureFile], bool | None]:
+    """Section ``index`` of :func:`sections`, with its own figures numbered from 1, and whether
+    it came from the cache (``None``: no cache).
+
+    Cached by the hashes of the files it read: the names it read last time are stored under
+    the section's name (a manifest); when those files are unchanged the section, a function
+    of them, would read the same files again and draw the same bytes."""
+    processed, href, cache = _WORKER["processed"], _WORKER["href"], _WORKER.get("cache")
     section = sections()[index]
+    name = f"{section.__module__}.{section.__qualname__}"
+    if cache is not None:
+        manifest = cache.get(key_of(kind="section-manifest", section=name), None)
+        if manifest is not None:
+            key = key_of(kind="section", section=name, href=href, date=str(source_date()),
+                         files=_files_key(processed, manifest))
+            hit = cache.get(key, None)
+            if hit is not None:
+                return (*hit, True)
+    tables = Tables(processed)
+    report = Report(tables, href, definition)
     try:
-        return section(report), report.figures
+        built = section(report), report.figures
     except Exception as exc:        # say where, also from a worker process
         exc.add_note(f"while building the report section {section.__name__}")
         raise
+    if cache is None:
+        return (*built, None)
+    read = list(tables.read)
+    cache.put(key_of(kind="section-manifest", section=name), read)
+    cache.put(key_of(kind="section", section=name, href=href, date=str(source_date()),
+                     files=_files_key(processed, read)), built)
+    return (*built, False)
 
 
-def _build_sections(processed_dir: Path, href: str, jobs: int
+def _build_sections(processed_dir: Path, href: str, jobs: int, cache=None
                     ) -> tuple[list[str], list[FigureFile]]:
     """Every section's HTML and the report's figures, numbered in document order.
 
     With ``jobs`` > 1 the sections are built in forked worker processes (figures are most of
     the report's time); the page is the same bytes for any ``jobs``."""
-    _WORKER.update(processed=Path(processed_dir), href=href)
+    _WORKER.update(processed=Path(processed_dir), href=href, cache=cache)
     count = len(sections())
     if jobs > 1 and count > 1 and "fork" in multiprocessing.get_all_start_methods():
         context = multiprocessing.get_context("fork")
         with ProcessPoolExecutor(min(jobs, count), mp_context=context) as pool:
-            # longest first, so that no long section starts last: the stage sections (figures)
-            # and the appendix (the raw signals, the longest) before the short tables
+            # longest first (_LONGEST, then any other section with figures), so that no long
+            # section starts last; the short tables after them
             first = [i for i, section in enumerate(sections())
                      if section not in _LIGHT_SECTIONS]
-            order = [*first[::-1], *(i for i in range(count) if i not in first)]
+            rank = {name: k for k, name in enumerate(_LONGEST)}
+            first.sort(key=lambda i: rank.get(sections()[i].__name__, len(rank)))
+            order = [*first, *(i for i in range(count) if i not in first)]
             done = dict(zip(order, pool.map(_build_section, order)))
             built = [done[i] for i in range(count)]
     else:
         built = [_build_section(i) for i in range(count)]
     parts, figures = [], []
-    for body, local in built:
+    for body, local, hit in built:
+        if cache is not None and hit is not None:
+            cache.stats.count("section", hit)
         if body:
             body, local = number_figures(body, local, len(figures))
             parts.append(body)
@@ -374,12 +421,14 @@ def build_report(processed_dir: Path, reports_dir: Path, study_name: str,
     ``reports_dir`` must be absent or a reports folder nmes owns (docs/output-layout.md); it is
     created and marked as one. Raises :class:`~pipeline.tables.UserError` otherwise, or when it
     cannot be written. ``jobs``: worker processes for the sections (default: every core).
+    ``cache`` (:class:`~pipeline.cache.Cache`): each section is reused while the files it read
+    are unchanged.
     Table links are relative (``processed_dir`` seen from ``reports_dir``),
     so the page is the same bytes for any two output folders in the same relative position."""
     check_output_folder(reports_dir, "reports")     # refuse before the work, not after
     href = Path(os.path.relpath(Path(processed_dir).resolve(),
                                 Path(reports_dir).resolve())).as_posix()
-    parts, figures = _build_sections(processed_dir, href, jobs or _cores())
+    parts, figures = _build_sections(processed_dir, href, jobs or _cores(), cache)
     tail = [figures_section(figures), references_html()]
     main, contents = _structure(parts + [t for t in tail if t])
     ids = set(re.findall(r"\sid='([^']+)'", main))

@@ -596,6 +596,9 @@ _METHOD_PATTERN = "|".join(
 METHOD_CITATION = re.compile(_METHOD_PATTERN)
 
 _ALL = re.compile(rf"(?P<seedcite>{_SEED_PATTERN})|(?P<methodcite>{_METHOD_PATTERN})")
+#: What every seed citation contains ("seed 003", "seeds 000", or a bare "003 " before its
+#: locator): a quick test that rules most text out before :data:`_ALL` is tried at every position.
+SEED_HINT = re.compile(r"[Ss]eeds?\s\d{3}|0\d\d\s")
 
 
 def method_key(match: re.Match) -> str:
@@ -651,6 +654,9 @@ def link_citations(text: str, methods: bool = True) -> str:
         number for "seeds 000 and 003") and ``<a class="cite" href="#ref-winter-1990">Winter
         1990</a>``. A seed number that is not in :data:`SEEDS` is left unlinked.
     """
+    if not methods and not SEED_HINT.search(text):     # most table cells: no seed cited
+        return text
+
     def repl(m: re.Match) -> str:
         if m.group("seedcite") is not None:
             return _link_seeds(m)

@@ -52,6 +52,7 @@ import numpy as np
 import pandas as pd
 
 from ..inference import MIN_RESIDUAL_DF, SUBJECT
+from ..signal import circular_mean_deg
 
 __all__ = ["MIN_BOOTSTRAP_SUBJECTS", "PEAK_COLUMNS", "POINT_COLUMNS", "TERM_COLUMNS",
            "bootstrap_peak", "fit_eq_4443", "peak_and_errors", "peak_regression", "peak_row",
@@ -78,7 +79,6 @@ def unwrap_deg(deg, centre: float | None = None) -> tuple[np.ndarray, float]:
     """Angles within ±180° of ``centre`` (default their circular mean), and the centre."""
     deg = np.asarray(deg, dtype=float)
     if centre is None:
-        from ..signal import circular_mean_deg     # (pipeline.signal imports scipy.signal)
         c = circular_mean_deg(deg)
     else:
         c = float(centre)

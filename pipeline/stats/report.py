@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import html
 
-import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
 from ..registry import KeyResult
-from ..render import Report
+from ..render import Report, equal_runs, pyplot
 from .stage import agreement_summary
 
 __all__ = ["AGREEMENT_TEST_SHOWN", "ANOVA_HEADING", "ANOVA_SHOWN", "CONTRAST_SHOWN",
@@ -188,6 +187,7 @@ def peak_figure(report: Report, peaks: pd.DataFrame, points: pd.DataFrame):
     sessions = sorted(set(points["session"]))
     marker = {s: SESSION_MARKERS[i % len(SESSION_MARKERS)] for i, s in enumerate(sessions)}
     height_in = 2.4 * len(muscles) + 0.9
+    plt = pyplot()
     fig, axes = plt.subplots(len(muscles), 2, figsize=(10, height_in), squeeze=False)
     # fixed margins (inches → fractions): a layout engine would run again at each of the three
     # saves; the legends sit in the top and bottom margins, outside the data
@@ -202,9 +202,11 @@ def peak_figure(report: Report, peaks: pd.DataFrame, points: pd.DataFrame):
             match = pooled[(pooled["muscle"] == muscle) & (pooled["sweep"] == sweep)]
             row = match.iloc[0] if len(match) else None
             for session, g in pts.groupby("session", sort=True):    # one artist per marker
-                ax.scatter(g["angle_deg"], g["adjusted_w"], s=18, marker=marker[session],
-                           c=[report.subject_colour(s) for s in g["subject"]], alpha=0.85,
-                           linewidths=0)
+                colours = [report.subject_colour(s) for s in g["subject"]]
+                for run in equal_runs(colours):     # and colour run: one colour is drawn at once
+                    ax.scatter(g["angle_deg"].iloc[run], g["adjusted_w"].iloc[run], s=18,
+                               marker=marker[session], color=colours[run.start], alpha=0.85,
+                               linewidths=0)
             low, high = float(pts["angle_deg"].min()), float(pts["angle_deg"].max())
             span = max(high - low, 1.0)
             if row is not None and np.isfinite(row["peak_deg"]) and \
