@@ -37,10 +37,12 @@ _DELP_PARTS: dict = {}
 
 
 def _delp_parts() -> dict:
-    """Delp's natural cubic spline (``scipy.interpolate.CubicSpline(bc_type="natural")``, built
-    once): ``spline``, knots ``x``, coefficients ``c`` (4, pieces; t³ … t⁰) and ``c0``…``c3``,
+    """Delp's natural cubic spline and its parts, built once.
+
+    ``scipy.interpolate.CubicSpline(bc_type="natural")``: ``spline``, knots ``x``, coefficients ``c`` (4, pieces; t³ … t⁰) and ``c0``…``c3``,
     ``last`` (index of the last piece), their ``lists`` (for plain-Python code) and the dense
-    ``table_y`` at :data:`DELP_TABLE_X`."""
+    ``table_y`` at :data:`DELP_TABLE_X`.
+    """
     if not _DELP_PARTS:
         from scipy.interpolate import CubicSpline
         spline = CubicSpline(DELP_POINTS[:, 0], DELP_POINTS[:, 1], bc_type="natural")

@@ -316,8 +316,10 @@ def isometric_equilibrium(batch: MTUBatch, l_mt, activation, tol_m: float = 1e-1
 
 
 def _equilibrium_force(batch: MTUBatch, l_mt, activation) -> tuple[np.ndarray, np.ndarray]:
-    """``(fibre_length, tendon_force)`` of :func:`isometric_equilibrium` (the same numbers),
-    without the rest of :func:`mtu_state`."""
+    """``(fibre_length, tendon_force)`` of :func:`isometric_equilibrium` (the same numbers).
+
+    Without the rest of :func:`mtu_state`.
+    """
     l_mt = np.asarray(l_mt, dtype=float)
     act = np.broadcast_to(np.asarray(activation, dtype=float), l_mt.shape)
     if _scalar_root(batch, l_mt, act):
@@ -379,8 +381,11 @@ def _scalar_root(batch: MTUBatch, l_mt: np.ndarray, act: np.ndarray) -> bool:
 
 def _equilibrium_scalar(batch: MTUBatch, l_mt: np.ndarray, act: np.ndarray, tol_m: float,
                         max_iter: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(fibre_length, tendon_force)`` at equilibrium on plain floats: the numbers of the numpy
-    path (the same operations in the same order; ``np.maximum(a, b)`` is ``a if a > b else b``)."""
+    """``(fibre_length, tendon_force)`` at equilibrium on plain floats.
+
+    The numbers of the numpy path (the same operations in the same order; ``np.maximum(a, b)``
+    is ``a if a > b else b``).
+    """
     x = _illinois_scalar(batch, l_mt.tolist(), act.tolist(), tol_m, max_iter)
     sqrt = math.sqrt
     h, l_ts, k_t = batch.thickness.tolist(), batch.l_ts.tolist(), batch.k_t.tolist()
@@ -399,11 +404,14 @@ def _equilibrium_scalar(batch: MTUBatch, l_mt: np.ndarray, act: np.ndarray, tol_
 
 
 def _illinois_scalar(batch: MTUBatch, l_mt: list, act: list, tol_m: float, max_iter: int) -> list:
-    """The belly length at equilibrium of every unit: :func:`isometric_equilibrium`'s Illinois
-    iteration on plain floats, the same operations in the same order (IEEE arithmetic and a
-    correctly rounded square root, so the same numbers), the units in lockstep with the same
-    stopping rule. The force–length factor as ``curves._delp`` (Delp's natural cubic spline) or
-    as ``numpy.interp`` evaluates the sarcomere curve (``curves.sarcomere_force_length``)."""
+    """The belly length at equilibrium of every unit.
+
+    :func:`isometric_equilibrium`'s Illinois iteration on plain floats, the same operations in
+    the same order (IEEE arithmetic and a correctly rounded square root, so the same numbers),
+    the units in lockstep with the same stopping rule. The force–length factor as
+    ``curves._delp`` (Delp's natural cubic spline) or as ``numpy.interp`` evaluates the
+    sarcomere curve (``curves.sarcomere_force_length``).
+    """
     n = len(l_mt)
     f0, k_t, l_ts = batch.f0.tolist(), batch.k_t.tolist(), batch.l_ts.tolist()
     h2 = (batch.thickness * batch.thickness).tolist()
@@ -478,8 +486,10 @@ def _quad_batch(params: QuadricepsParams) -> MTUBatch:
 
 @functools.lru_cache(maxsize=512)
 def _quad_batch_at(params: QuadricepsParams, n: int) -> MTUBatch:
-    """Both units repeated for n angles (vastus × n, then rectus × n); cached, as the fits ask
-    for the same model many times (the arrays are not to be written to)."""
+    """Both units repeated for n angles (vastus × n, then rectus × n).
+
+    Cached, as the fits ask for the same model many times (the arrays are not to be written to).
+    """
     return _quad_batch(params).take(np.repeat([0, 1], n))
 
 
