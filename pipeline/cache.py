@@ -29,6 +29,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from .tables import file_sha256
+
 __all__ = ["CACHE_FOLDER", "DEFAULT_LIMIT_BYTES", "Cache", "CacheStats", "code_hash", "file_hash",
            "frame_hash", "key_of"]
 
@@ -38,7 +40,6 @@ _MARKER = "CACHEDIR.TAG"             # https://bford.info/cachedir/: backup tool
 _TAG = ("Signature: 8a477f597d28d172789f06886806bc55\n"
         "# This folder is nmes's incremental cache (docs/performance.md); safe to delete.\n")
 _LIBRARIES = ("numpy", "scipy", "pandas", "pyarrow", "statsmodels", "pingouin", "matplotlib")
-_CHUNK = 1 << 20
 
 
 @lru_cache(maxsize=1)
@@ -63,11 +64,7 @@ def code_hash() -> str:
 
 def file_hash(path: Path) -> str:
     """SHA-256 of a file's bytes (hex)."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(_CHUNK), b""):
-            digest.update(block)
-    return digest.hexdigest()
+    return file_sha256(path)
 
 
 def frame_hash(frame: pd.DataFrame | None) -> str:

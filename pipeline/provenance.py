@@ -10,7 +10,6 @@ settings in the same environment give the same bytes; the command line, paths an
 
 from __future__ import annotations
 
-import hashlib
 import importlib.metadata
 import platform
 import subprocess
@@ -20,6 +19,7 @@ import pandas as pd
 
 from . import __version__
 from .study import Study, settings_reference
+from .tables import file_sha256
 
 __all__ = ["LIBRARIES", "input_files", "provenance", "run_record", "settings_record", "sha256",
            "source_commit"]
@@ -28,16 +28,9 @@ __all__ = ["LIBRARIES", "input_files", "provenance", "run_record", "settings_rec
 LIBRARIES = ("numpy", "scipy", "pandas", "pyarrow", "statsmodels", "pingouin", "matplotlib",
              "click")
 
-_CHUNK = 1 << 20
-
-
 def sha256(path: Path) -> str:
     """The SHA-256 of a file's bytes, as hex."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(_CHUNK), b""):
-            digest.update(block)
-    return digest.hexdigest()
+    return file_sha256(path)
 
 
 def input_files(study: Study) -> list[Path]:

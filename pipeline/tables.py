@@ -11,6 +11,7 @@ docs/output-layout.md describes the layout.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import io
 import json
 import os
@@ -23,7 +24,7 @@ import pandas as pd
 from . import __version__
 from .registry import table_names
 
-__all__ = ["MARKER", "OUTPUT_KINDS", "UserError", "atomic_write_bytes", "atomic_write_text",
+__all__ = ["MARKER", "OUTPUT_KINDS", "UserError", "atomic_write_bytes", "atomic_write_text", "file_sha256",
            "current_umask",
            "check_output_folder", "claim_output_folder", "is_figure_file", "is_nmes_file",
            "marker_payload",
@@ -226,3 +227,12 @@ def output_errors(folder: Path):
         where = exc.filename if exc.filename is not None else folder
         raise UserError(f"cannot write outputs in {folder}: {where}: "
                         f"{exc.strerror or exc}") from None
+
+
+def file_sha256(path: Path) -> str:
+    """The SHA-256 of a file's bytes, as hex (provenance.json's inputs, the cache's keys)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
