@@ -156,7 +156,7 @@ def summary(label: str, runs: list[dict]) -> dict:
            for k in ("wall_s", "cpu_s", "peak_tree_mb", "peak_main_mb")}
     print(f"{label:<34} wall {med['wall_s']:6.1f} s  cpu {med['cpu_s']:6.1f} s  "
           f"RSS tree {med['peak_tree_mb']:5.0f} MB  main {med['peak_main_mb']:5.0f} MB  "
-          f"(runs: {', '.join(f'{r['wall_s']:.1f}' for r in runs)} s)")
+          f"(runs: {', '.join(format(r['wall_s'], '.1f') for r in runs)} s)")
     middle = sorted(runs, key=lambda r: r["wall_s"])[len(runs) // 2]
     stages = "  ".join(f"{k} {v:.1f}/{middle['stage_cpu'].get(k, float('nan')):.1f}"
                        for k, v in middle["stages"].items())
