@@ -1,21 +1,21 @@
 """Signal processing shared by the stages: mains hum, zero-lag Butterworth filtering, runs.
 
 Small functions on numpy arrays, after scipy.signal's style: each takes samples and a rate and
-returns new samples; none keeps state.
+returns new samples; none keeps state (a filter's design is cached by its parameters). scipy's
+submodules are imported where they are used: they are slow to import.
 """
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 import pandas as pd
-from scipy import signal
-from scipy.interpolate import CubicSpline
-from scipy.ndimage import median_filter
 
 __all__ = [
     "mains_amplitude", "remove_mains", "butterworth_zero_lag", "runs", "merge_runs",
     "unwrap_deg", "edge_times", "level_crossing_times", "typical_step", "despike",
-    "ResidualAnalysis", "residual_analysis", "sample_rate_hz", "hum_amplitude",
+    "ResidualAnalysis", "residual_analysis", "sample_rate_hz", "hum_amplitude", "hum_amplitudes",
     "circular_mean_deg",
 ]
 
@@ -47,8 +47,32 @@ def mains_amplitude(x: np.ndarray, fs: float, mains_hz: float = 50.0) -> float:
         return 0.0
     n = int(np.floor(x.size * mains_hz / fs) * fs / mains_hz)
     seg = x[:n] - x[:n].mean()
+    return float(2 * np.abs(seg @ _mains_phase(n, fs, mains_hz)) / n)
+
+
+@lru_cache(maxsize=16)
+def _mains_phase(n: int, fs: float, mains_hz: float) -> np.ndarray:
+    """The single-bin DFT's phasors ``exp(−2πi·f·k/fs)``, k < n (read-only, cached)."""
     phase = np.exp(-2j * np.pi * mains_hz * np.arange(n) / fs)
-    return float(2 * np.abs(seg @ phase) / n)
+    phase.setflags(write=False)
+    return phase
+
+
+@lru_cache(maxsize=16)
+def _notch_design(mains_hz: float, quality: float, fs: float) -> tuple:
+    """``iirnotch``'s ``(b, a)``, designed once per parameters."""
+    from scipy import signal
+    return signal.iirnotch(mains_hz, quality, fs=fs)
+
+
+@lru_cache(maxsize=256)
+def _butter_design(n_pass: int, design_hz: float, fs: float) -> np.ndarray:
+    """A low-pass ``butter`` design as ``sos``, designed once per parameters.
+
+    Callers must not write to it: it is shared.
+    """
+    from scipy import signal
+    return signal.butter(n_pass, design_hz, btype="low", fs=fs, output="sos")
 
 
 def remove_mains(x: np.ndarray, fs: float, mains_hz: float = 50.0,
@@ -56,12 +80,14 @@ def remove_mains(x: np.ndarray, fs: float, mains_hz: float = 50.0,
     """``x`` with the mains frequency notched out, forwards and backwards (no phase lag).
 
     ``scipy.signal.iirnotch`` with quality factor ``quality`` (−3 dB bandwidth mains_hz/quality),
-    applied with ``filtfilt``. Signals sampled too slowly to carry mains are returned unchanged.
+    applied as ``filtfilt`` applies it (its design and steady state computed once per
+    parameters). Signals sampled too slowly to carry mains are returned unchanged.
 
     Parameters
     ----------
     x : numpy.ndarray
-        Signal to notch, any unit; shape (n,).
+        Signal to notch, any unit; shape (n,), or one signal per row (time along the last
+        axis).
     fs : float
         Sampling rate of ``x`` [Hz].
     mains_hz : float, default 50.0
@@ -78,15 +104,19 @@ def remove_mains(x: np.ndarray, fs: float, mains_hz: float = 50.0,
     x = np.asarray(x, dtype=float)
     if fs <= 2 * mains_hz:
         return x.copy()
-    b, a = signal.iirnotch(mains_hz, quality, fs=fs)
-    return signal.filtfilt(b, a, x)
+    if x.ndim == 0:
+        raise ValueError("x must be at least 1-D")
+    from scipy import signal
+    b, a = _notch_design(mains_hz, quality, fs)
+    return signal.filtfilt(b, a, x, axis=-1)
 
 
 def butterworth_zero_lag(x: np.ndarray, fs: float, cutoff_hz: float, order: int = 4,
                          axis: int = -1) -> np.ndarray:
     """Zero-lag low-pass Butterworth filter of overall order ``order`` (Winter 1990, §2.2.4.4).
 
-    A design of order ``order / 2`` is run forwards and backwards (``sosfiltfilt``). Each pass
+    A design of order ``order / 2`` is run forwards and backwards (as ``sosfiltfilt`` runs it;
+    the design and its steady state computed once per parameters). Each pass
     attenuates by −3 dB at the design cut-off, so the double pass would be −6 dB there; the design
     cut-off is raised by Winter's correction so that the *combined* response is −3 dB at
     ``cutoff_hz``: for the prewarped analogue frequency, ω_design = ω_c / C with
@@ -123,8 +153,11 @@ def butterworth_zero_lag(x: np.ndarray, fs: float, cutoff_hz: float, order: int 
     design_hz = fs / np.pi * np.arctan(warped)
     if not 0 < design_hz < fs / 2:
         raise ValueError(f"cut-off {cutoff_hz} Hz is not below the Nyquist frequency {fs / 2} Hz")
-    sos = signal.butter(n_pass, design_hz, btype="low", fs=fs, output="sos")
-    return signal.sosfiltfilt(sos, np.asarray(x, dtype=float), axis=axis)
+    x = np.asarray(x, dtype=float)
+    if x.ndim == 0:
+        raise ValueError("x must be at least 1-D")
+    from scipy import signal
+    return signal.sosfiltfilt(_butter_design(n_pass, float(design_hz), float(fs)), x, axis=axis)
 
 
 def runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -265,7 +298,7 @@ def level_crossing_times(time_s: np.ndarray, cumulative_deg: np.ndarray, angle_d
     """
     t = np.asarray(time_s, dtype=float)
     a = np.asarray(cumulative_deg, dtype=float)
-    keep = np.r_[True, np.diff(a) > 0]          # a repeated count cannot be inverted
+    keep = np.concatenate([[True], a[1:] > a[:-1]])     # a repeated count cannot be inverted
     t, a = t[keep], a[keep]
     idx_map = np.flatnonzero(keep)
     if a.size < 2:
@@ -275,10 +308,27 @@ def level_crossing_times(time_s: np.ndarray, cumulative_deg: np.ndarray, angle_d
     levels = angle_deg + period_deg * np.arange(k0, k1 + 1)
     if levels.size == 0:
         return np.empty(0), np.empty(0, dtype=int)
+    from scipy.interpolate import CubicSpline
     inverse = CubicSpline(a, t) if a.size >= 4 else None
     times = inverse(levels) if inverse is not None else np.interp(levels, a, t)
     before = np.clip(np.searchsorted(a, levels, side="right") - 1, 0, a.size - 2)
     return np.asarray(times, dtype=float), idx_map[before]
+
+
+def _median(x: np.ndarray) -> np.float64:
+    """``np.median`` of a 1-D float array: the same value, with less overhead.
+
+    The middle order statistic, or the mean of the middle two summed from 0 as ``np.mean`` sums
+    them; an empty input or one with NaN goes to ``np.median`` itself.
+    """
+    n = x.size
+    if n == 0 or np.isnan(x).any():
+        return np.median(x)
+    h = n // 2
+    if n % 2:
+        return np.float64(0.0) + np.partition(x, h)[h]
+    part = np.partition(x, (h - 1, h))
+    return (np.float64(0.0) + part[h - 1] + part[h]) / 2
 
 
 def typical_step(x: np.ndarray) -> float:
@@ -299,7 +349,7 @@ def typical_step(x: np.ndarray) -> float:
     """
     steps = np.abs(np.diff(np.asarray(x, dtype=float)))
     steps = steps[steps > 0]
-    return float(np.median(steps)) if steps.size else 0.0
+    return float(_median(steps)) if steps.size else 0.0
 
 
 def despike(x: np.ndarray, threshold_mad: float, width: int = 5,
@@ -343,8 +393,8 @@ def despike(x: np.ndarray, threshold_mad: float, width: int = 5,
     v = np.asarray(x, dtype=float)
     if v.size < width or not np.isfinite(threshold_mad):
         return v.copy(), 0
-    resid = v - median_filter(v, size=width, mode="nearest")
-    scale = 1.4826 * np.median(np.abs(resid - np.median(resid)))
+    resid = v - _running_median(v, width)
+    scale = 1.4826 * _median(np.abs(resid - _median(resid)))
     scale = max(scale, typical_step(v) if min_scale is None else min_scale)
     if scale == 0:
         return v.copy(), 0
@@ -361,6 +411,26 @@ def despike(x: np.ndarray, threshold_mad: float, width: int = 5,
     idx = np.arange(v.size)
     out[bad] = np.interp(idx[bad], idx[~bad], v[~bad])
     return out, int(bad.sum())
+
+
+def _running_median(v: np.ndarray, width: int) -> np.ndarray:
+    """``median_filter(v, size=width, mode="nearest")``: the running median of ``width`` samples.
+
+    For five finite samples a window, a min/max network over the shifted signal instead of
+    scipy's per-sample selection: the median is one of the window's values, so the same values.
+    """
+    if width != 5 or v.size < 5 or not np.isfinite(v).all():
+        from scipy.ndimage import median_filter
+        return median_filter(v, size=width, mode="nearest")
+    p = np.concatenate([v[:1], v[:1], v, v[-1:], v[-1:]])
+    n = v.size
+    a, b, c, d, e = (p[k:k + n] for k in range(5))
+    lo_ab, hi_ab = np.minimum(a, b), np.maximum(a, b)
+    lo_cd, hi_cd = np.minimum(c, d), np.maximum(c, d)
+    # the lower of the two pairs' minima and the higher of their maxima are not the median:
+    # it is the median of the three others
+    x, y = np.maximum(lo_ab, lo_cd), np.minimum(hi_ab, hi_cd)
+    return np.maximum(np.minimum(x, y), np.minimum(np.maximum(x, y), e))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -504,7 +574,35 @@ def hum_amplitude(x: np.ndarray, fs: float, mains_hz: float = 50.0) -> float:
     float
         Hum amplitude, in the unit of ``x``; 0 when ``fs`` cannot carry the mains frequency.
     """
-    return mains_amplitude(x - butterworth_zero_lag(x, fs, min(10.0, 0.4 * fs)), fs, mains_hz)
+    return mains_amplitude(x - butterworth_zero_lag(x, fs, _hum_lowpass_hz(fs)), fs, mains_hz)
+
+
+def _hum_lowpass_hz(fs: float) -> float:
+    """The low-pass whose residue :func:`hum_amplitude` measures [Hz]."""
+    return min(10.0, 0.4 * fs)
+
+
+def hum_amplitudes(x: np.ndarray, fs: float, mains_hz: float = 50.0) -> np.ndarray:
+    """:func:`hum_amplitude` of each row of ``x``, the rows low-passed together.
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        Recorded signals sharing one rate, any unit; shape (k, n), one signal per row.
+    fs : float
+        Their sampling rate [Hz].
+    mains_hz : float, default 50.0
+        The lab's mains frequency [Hz].
+
+    Returns
+    -------
+    numpy.ndarray
+        Hum amplitude of each row, in the unit of ``x``; shape (k,). The same values as
+        :func:`hum_amplitude` row by row.
+    """
+    x = np.asarray(x, dtype=float)
+    fast = x - butterworth_zero_lag(x, fs, _hum_lowpass_hz(fs))
+    return np.array([mains_amplitude(row, fs, mains_hz) for row in fast])
 
 
 def circular_mean_deg(angle_deg) -> float:

@@ -8,9 +8,10 @@ stimulated side's profile; :func:`analyse_trial` runs them, :func:`analysis_qa` 
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 import pandas as pd
-from scipy.stats import t as t_dist
 
 from ..qa import TRIAL_KEYS, check, where
 from ..signal import circular_mean_deg
@@ -31,10 +32,12 @@ def _net_side(side: Side, signals: MergedSignals, passive: PassiveProfile | None
     if passive is None:
         return NetSide(*(np.full(crank.size, np.nan) for _ in range(4)))
     gross, binned = signals.side(side), passive.side(side)
-    fxn = gross.fx_n - kin.periodic_profile(passive.angle_deg, binned.fx_n, crank)
-    fyn = gross.fy_n - kin.periodic_profile(passive.angle_deg, binned.fy_n, crank)
+    fx_p, fy_p, torque_p = kin.periodic_profiles(
+        passive.angle_deg, [binned.fx_n, binned.fy_n, binned.torque_nm], crank)
+    fxn = gross.fx_n - fx_p
+    fyn = gross.fy_n - fy_p
     return NetSide(fxn, fyn, kin.crank_torque(fxn, fyn, crank + side.phase_deg, crank_m),
-                   kin.periodic_profile(passive.angle_deg, binned.torque_nm, crank))
+                   torque_p)
 
 
 def net_signals(signals: MergedSignals, passive: PassiveProfile | None, *, crank_m: float,
@@ -44,6 +47,13 @@ def net_signals(signals: MergedSignals, passive: PassiveProfile | None, *, crank
     left = _net_side(LEFT, signals, passive, crank_m)
     stim_net = right if stimulated_and_other(stimulated_side)[0] is RIGHT else left
     return NetSignals(right, left, stim_net.torque_nm * np.deg2rad(signals.omega_dps))
+
+
+@lru_cache(maxsize=64)
+def _t975(dof: int) -> float:
+    """Student's t 97.5 % point with ``dof`` degrees of freedom."""
+    from scipy.stats import t as t_dist            # slow to import: imported when first needed
+    return float(t_dist.ppf(0.975, dof))
 
 
 def _window_start(signals: MergedSignals, active: bool) -> int | None:
@@ -87,7 +97,7 @@ def power_window(signals: MergedSignals, net: NetSignals, passive: PassiveProfil
         in_window, float(t2[i0]), float(t2[i1]),
         mean_power_w=float(np.mean(net.side(stim_side).torque_nm[i0:i1] * w)),
         mean_power_se_w=se,
-        mean_power_ci95_w=se * float(t_dist.ppf(0.975, max(rev_power.size - 1, 1))),
+        mean_power_ci95_w=se * _t975(max(rev_power.size - 1, 1)),
         mean_power_other_side_w=float(np.mean(net.side(other).torque_nm[i0:i1] * w)),
         mean_passive_power_w=float(np.mean(net.side(stim_side).passive_torque_nm[i0:i1] * w)),
         mean_gross_power_w=float(np.mean(signals.side(stim_side).torque_nm[i0:i1] * w)))
@@ -97,9 +107,9 @@ def crank_speed(signals: MergedSignals, *, pulse_rate_hz: float) -> CrankSpeed:
     """Mean crank and ergometer speed [rpm] and the crank's travel per pulse [deg]."""
     if not np.isfinite(signals.crank_deg).any():
         return CrankSpeed(np.nan, np.nan, np.nan)
-    return CrankSpeed(float(np.nanmean(signals.omega_dps) / 6.0),
-                      float(np.nanmean(signals.erg_velocity_dps) / 6.0),
-                      float(np.nanmean(signals.omega_dps) / pulse_rate_hz))
+    omega = np.nanmean(signals.omega_dps)
+    return CrankSpeed(float(omega / 6.0), float(np.nanmean(signals.erg_velocity_dps) / 6.0),
+                      float(omega / pulse_rate_hz))
 
 
 def firing_angles(c1: sync.C1Crank, signals: MergedSignals, *, onset_set_deg: float,
@@ -134,7 +144,11 @@ def _trial_profile(row: pd.Series, signals: MergedSignals, net: NetSignals,
         "net_torque_nm": n.torque_nm, "torque_nm": signals.side(side).torque_nm,
         "passive_torque_nm": n.passive_torque_nm, "net_fx_n": n.fx_n, "net_fy_n": n.fy_n},
         bin_deg, in_window)
-    return pd.DataFrame({**{k: row[k] for k in TRIAL_KEYS}, **b})
+    keys = {k: row[k] for k in TRIAL_KEYS}
+    # a text key as a column of its value: pandas infers the dtype it gives the scalar, faster
+    n = b["angle_deg"].size
+    keys = {k: np.full(n, v, dtype=object) if isinstance(v, str) else v for k, v in keys.items()}
+    return pd.DataFrame({**keys, **b})
 
 
 def analyse_trial(row: pd.Series, c1: sync.C1Crank, signals: MergedSignals,

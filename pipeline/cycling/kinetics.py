@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["angle_bins", "angle_difference_deg", "binned_mean", "burst_angles", "crank_torque",
-           "pedal_forces", "per_revolution_means", "periodic_profile", "revolution_window",
-           "successive_difference_sd"]
+           "pedal_forces", "per_revolution_means", "periodic_profile", "periodic_profiles",
+           "revolution_window", "successive_difference_sd"]
 
 
 def pedal_forces(shear_n, normal_n, pedal_abs_deg):
@@ -40,8 +40,9 @@ def pedal_forces(shear_n, normal_n, pedal_abs_deg):
         Vertical force, downward positive [N].
     """
     p = np.deg2rad(pedal_abs_deg)
-    fx = -np.asarray(normal_n) * np.sin(p) + np.asarray(shear_n) * np.cos(p)
-    fy = np.asarray(normal_n) * np.cos(p) + np.asarray(shear_n) * np.sin(p)
+    sin_p, cos_p = np.sin(p), np.cos(p)
+    fx = -np.asarray(normal_n) * sin_p + np.asarray(shear_n) * cos_p
+    fy = np.asarray(normal_n) * cos_p + np.asarray(shear_n) * sin_p
     return fx, fy
 
 
@@ -151,10 +152,49 @@ def periodic_profile(angle_deg, binned, crank_deg) -> np.ndarray:
         The profile at each crank angle, in the unit of ``binned``; all NaN when fewer than two
         bins are filled.
     """
-    ok = np.isfinite(binned)
-    if ok.sum() < 2:
-        return np.full(np.shape(crank_deg), np.nan)
-    return np.interp(np.mod(crank_deg, 360.0), angle_deg[ok], binned[ok], period=360.0)
+    return periodic_profiles(angle_deg, [binned], crank_deg)[0]
+
+
+def periodic_profiles(angle_deg, binned: list, crank_deg) -> list[np.ndarray]:
+    """:func:`periodic_profile` of several binned profiles at the same crank angles.
+
+    ``np.interp(..., period=360)`` step by step, its preparation of the crank angles done once
+    and of the bins once per set of filled bins: the same values as one call per profile.
+
+    Parameters
+    ----------
+    angle_deg : numpy.ndarray
+        Bin centres [deg].
+    binned : list of numpy.ndarray
+        The profiles' values per bin (any unit; NaN where empty).
+    crank_deg : array_like
+        Crank angles to evaluate at, any range [deg].
+
+    Returns
+    -------
+    list of numpy.ndarray
+        Each profile at each crank angle, as :func:`periodic_profile` gives it.
+    """
+    x = None
+    prepared: dict[bytes, tuple] = {}
+    out = []
+    for values in binned:
+        ok = np.isfinite(values)
+        if ok.sum() < 2:
+            out.append(np.full(np.shape(crank_deg), np.nan))
+            continue
+        if x is None:
+            x = np.asarray(np.mod(crank_deg, 360.0), dtype=np.float64) % 360.0
+        key = ok.tobytes()
+        if key not in prepared:
+            xp = np.asarray(angle_deg[ok], dtype=np.float64) % 360.0
+            order = np.argsort(xp)
+            xp = xp[order]
+            prepared[key] = (np.concatenate((xp[-1:] - 360.0, xp, xp[0:1] + 360.0)), order)
+        xp, order = prepared[key]
+        fp = np.asarray(values[ok], dtype=np.float64)[order]
+        out.append(np.interp(x, xp, np.concatenate((fp[-1:], fp, fp[0:1]))))
+    return out
 
 
 def revolution_window(crank_cum_deg, start_idx: int, n_revs: int) -> tuple[int, int] | None:
@@ -270,16 +310,20 @@ def burst_angles(time_s, stim, crank_cum_deg, onset_set: float, offset_set: floa
         Stimulation bursts in the log (one already on at the first packet included).
     """
     s = np.asarray(stim, dtype=bool)
-    ang = np.mod(np.asarray(crank_cum_deg, dtype=float), 360.0)
-    on = np.flatnonzero(s[1:] & ~s[:-1]) + 1
+    cum = np.asarray(crank_cum_deg, dtype=float)
+    rising = s[1:] & ~s[:-1]
+    on = np.flatnonzero(rising) + 1
     off = np.flatnonzero(~s[1:] & s[:-1]) + 1
+
+    def ang(k):                      # crank angle in [0, 360) at packets k
+        return np.mod(cum[k], 360.0)
     if np.isfinite(onset_set) and np.isfinite(offset_set):
         width = (offset_set - onset_set) % 360.0
-        on = on[~(np.mod(ang[on - 1] - onset_set, 360.0) < width)]
-        off = off[~(np.mod(ang[off] - onset_set, 360.0) < width)]
+        on = on[~(np.mod(ang(on - 1) - onset_set, 360.0) < width)]
+        off = off[~(np.mod(ang(off) - onset_set, 360.0) < width)]
     else:
         on, off = on[1:], off[:-1]
-    return ang[on], ang[off], int(np.sum(s[1:] & ~s[:-1]) + (1 if s[0] else 0))
+    return ang(on), ang(off), int(np.sum(rising) + (1 if s[0] else 0))
 
 
 def angle_difference_deg(a, b):

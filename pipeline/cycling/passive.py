@@ -100,8 +100,10 @@ def last_revolution_mask(signals: MergedSignals, *, passive_settle_s: float) -> 
 
 def _nearest_passive(row: pd.Series, passive: list[tuple[TrialState, PassiveProfile]]):
     """The passive trial nearest in trial order (an earlier one on a tie) and its profile."""
-    return min(passive, key=lambda p: (abs(int(p[0].row["trial"]) - int(row["trial"])),
-                                       int(p[0].row["trial"]) > int(row["trial"])))
+    own = int(row["trial"])
+    numbers = [int(st.row["trial"]) for st, _ in passive]
+    nearest = min(range(len(passive)), key=lambda k: (abs(numbers[k] - own), numbers[k] > own))
+    return passive[nearest]
 
 
 def choose_passive(state: TrialState, passive: list[tuple[TrialState, PassiveProfile]], *,

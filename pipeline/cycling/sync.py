@@ -29,13 +29,16 @@ each); the stage reads them from the study's settings (:func:`.alignment.start_t
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
+
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.interpolate import CubicSpline
-from scipy.stats import theilslopes
 
 from ..signal import edge_times, level_crossing_times, unwrap_deg
+
+if TYPE_CHECKING:
+    from scipy.interpolate import CubicSpline
 
 __all__ = ["STIM_GROUPS", "Alignment", "C1Crank", "DriftFit", "SyncError", "alignments",
            "c1_switch_crossings", "c2_switch_edges", "c2_to_c1", "fit_drift", "nearest_option",
@@ -137,7 +140,7 @@ def prepare_c1(rec, *, crank_count_centre: float, max_packet_gap_ms: float) -> C
     t = np.asarray(rec.time_s, dtype=float)
     if t.size < 8:
         raise SyncError(f"Computer 1 log has only {t.size} packets")
-    keep = np.r_[True, np.diff(t) > 0]        # a duplicated timestamp carries no new information
+    keep = np.concatenate([[True], t[1:] > t[:-1]])   # a duplicated timestamp: no new information
     t = t[keep]
     angle = unwrap_deg(rec.data["crank"].to_numpy()[keep])
     fit = rec.fits.get("crank")
@@ -149,12 +152,13 @@ def prepare_c1(rec, *, crank_count_centre: float, max_packet_gap_ms: float) -> C
     stim = np.zeros(t.size, dtype=bool)
     for f in flags.values():
         stim |= f
-    gap = np.r_[0.0, np.diff(t) * 1e3]
+    gap = np.concatenate([[0.0], (t[1:] - t[:-1]) * 1e3])
     med = float(np.median(gap[1:]))
     long = gap > 1.6 * med
     stall = gap > max_packet_gap_ms
     n_dropped = int(np.sum(np.round(gap[long & ~stall] / med) - 1))
     stall_idx = np.flatnonzero(stall)
+    from scipy.interpolate import CubicSpline     # slow to import: imported when a log is read
     return C1Crank(
         time_s=t, angle_deg=angle, velocity_dps=velocity, stim=stim, group_flags=flags,
         gap_ms=gap, median_interval_ms=med, n_dropped=n_dropped, n_stalls=int(stall.sum()),
@@ -250,47 +254,96 @@ class Alignment:
         return int(self.pairs_c1.size)
 
 
-def _pair(c1: np.ndarray, c2: np.ndarray, shift: float, tol: float):
-    """Nearest-neighbour pairs of ``c1 + shift`` and ``c2`` within ``tol``.
+def _pair(c1: np.ndarray, c2: np.ndarray, shifts: np.ndarray, tol: float):
+    """Nearest-neighbour pairs of ``c1 + shift`` and ``c2`` within ``tol``, for each shift.
 
-    One edge per crossing and one crossing per edge; returns the index arrays into each.
+    One edge per crossing and one crossing per edge. Returns ``(row, i, j)``: the shift each
+    pair belongs to (its index into ``shifts``), in order, and the pair's indices into ``c1``
+    and ``c2``, each shift's pairs in increasing ``j``.
     """
     if c1.size == 0 or c2.size == 0:
-        return np.empty(0, dtype=int), np.empty(0, dtype=int)
-    pred = c1 + shift
-    j = np.clip(np.searchsorted(c2, pred), 1, c2.size - 1) if c2.size > 1 else np.zeros(pred.size, int)
+        empty = np.empty(0, dtype=int)
+        return empty, empty, empty
+    pred = c1[None, :] + shifts[:, None]
     if c2.size > 1:
-        left = np.abs(c2[j - 1] - pred) < np.abs(c2[j] - pred)
-        j = np.where(left, j - 1, j)
+        j = np.minimum(np.maximum(np.searchsorted(c2, pred), 1), c2.size - 1)
+        j -= np.abs(c2[j - 1] - pred) < np.abs(c2[j] - pred)       # the left one is nearer
+    else:
+        j = np.zeros(pred.shape, int)
     d = np.abs(c2[j] - pred)
-    ok = d <= tol
-    i = np.flatnonzero(ok)
-    j = j[ok]
+    row, i = np.nonzero(d <= tol)
+    j, d = j[row, i], d[row, i]
     # a spurious edge near a true one: keep, for each edge, its closest crossing only
-    order = np.lexsort((d[ok], j))
-    first = np.r_[True, np.diff(j[order]) != 0]
+    order = np.lexsort((d, j, row))
+    ro, jo = row[order], j[order]
+    first = np.empty(jo.size, dtype=bool)
+    first[:1] = True
+    first[1:] = (jo[1:] != jo[:-1]) | (ro[1:] != ro[:-1])
     sel = order[first]
-    return i[sel], j[sel]
+    return row[sel], i[sel], j[sel]
 
 
-def _refine(c1d: np.ndarray, c2: np.ndarray, shift: float, tol: float, min_pairs: int):
-    """Pairs and least-squares shift from a candidate ``shift``.
+def _row_starts(counts: np.ndarray) -> np.ndarray:
+    """Index of each row's first value, values stored row after row ``counts[r]`` each."""
+    starts = np.zeros(counts.size, dtype=int)
+    np.cumsum(counts[:-1], out=starts[1:])
+    return starts
 
-    Three rounds of pairing, outliers (beyond 4 robust SDs, at least 3 ms) dropped; returns
-    ``(i, j, shift)``, or None with fewer than ``min_pairs`` pairs.
+
+def _row_medians(values: np.ndarray, row: np.ndarray, n_rows: int) -> np.ndarray:
+    """``np.median`` of the values of each row (``row`` sorted; no NaN).
+
+    The middle value, or the mean of the middle two; NaN for an empty row.
     """
+    counts = np.bincount(row, minlength=n_rows)
+    if values.size == 0:
+        return np.full(n_rows, np.nan)
+    s = values[np.lexsort((values, row))]
+    mid = _row_starts(counts) + counts // 2
+    hi = s[np.minimum(mid, s.size - 1)]
+    lo = s[np.maximum(mid - 1, 0)]
+    out = np.where(counts % 2 == 1, hi, (lo + hi) / 2)
+    return np.where(counts > 0, out, np.nan)
+
+
+def _row_means(values: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """``np.mean`` of the values of each row (stored row after row, ``counts`` each).
+
+    Each row's own sum, in numpy's order for it, over its count.
+    """
+    starts = _row_starts(counts)
+    return np.array([np.add.reduce(values[a:a + n]) / n
+                     for a, n in zip(starts.tolist(), counts.tolist())], dtype=float)
+
+
+def _refine(c1d: np.ndarray, c2: np.ndarray, shifts: np.ndarray, tol: float, min_pairs: int):
+    """Pairs and least-squares shift from each candidate of ``shifts``.
+
+    Three rounds of pairing, outliers (beyond 4 robust SDs, at least 3 ms) dropped; a candidate
+    left with fewer than ``min_pairs`` pairs is dropped. The candidates go through each round
+    together; each one's least-squares shift is ``np.mean`` of its own differences
+    (:func:`_row_means`). Returns ``(shift, counts, i, j)`` for the candidates kept, in their
+    order: the shifts [s], their numbers of pairs, and the pairs' indices into ``c1d`` and ``c2``,
+    candidate after candidate (each one's in increasing ``j``).
+    """
+    current = np.asarray(shifts, dtype=float).copy()
+    i = j = np.empty(0, dtype=int)
+    n_good = np.empty(0, dtype=int)
     for _ in range(3):
-        i, j = _pair(c1d, c2, shift, tol)
-        if i.size < min_pairs:
-            return None
-        res = c2[j] - c1d[i] - shift
-        mad = 1.4826 * np.median(np.abs(res - np.median(res)))
-        good = np.abs(res - np.median(res)) <= max(4 * mad, 3e-3)
-        i, j = i[good], j[good]
-        if i.size < min_pairs:
-            return None
-        shift = float(np.mean(c2[j] - c1d[i]))
-    return i, j, shift
+        if current.size == 0:
+            break
+        row, i, j = _pair(c1d, c2, current, tol)
+        counts = np.bincount(row, minlength=current.size)
+        res = c2[j] - c1d[i] - current[row]
+        dev = np.abs(res - _row_medians(res, row, current.size)[row])
+        mad = 1.4826 * _row_medians(dev, row, current.size)
+        good = dev <= np.maximum(4 * mad, 3e-3)[row]
+        n_good = np.bincount(row[good], minlength=current.size)
+        keep = (counts >= min_pairs) & (n_good >= min_pairs)
+        good &= keep[row]
+        i, j, n_good = i[good], j[good], n_good[keep]
+        current = _row_means(c2[j] - c1d[i], n_good)
+    return current, n_good, i, j
 
 
 def alignments(c1_times: np.ndarray, c2_edges: np.ndarray, *, tolerance_ms: float,
@@ -333,19 +386,22 @@ def alignments(c1_times: np.ndarray, c2_edges: np.ndarray, *, tolerance_ms: floa
     c1d = c1 + drift * (c1 - t_ref)
     cand = (c2[None, :] - c1d[:, None]).ravel()
     cand = np.sort(cand)
-    # cluster candidates closer than the tolerance; one representative (median) each
-    breaks = np.flatnonzero(np.diff(cand) > tol) + 1
-    out: list[Alignment] = []
-    for g in np.split(cand, breaks):
-        if g.size < min_pairs:
-            continue
-        refined = _refine(c1d, c2, float(np.median(g)), tol, min_pairs)
-        if refined is None:
-            continue
-        i, j, shift = refined
-        res = (c2[j] - c1d[i] - shift) * 1e3
-        out.append(Alignment(shift, t_ref, c1[i], c2[j], float(np.sqrt(np.mean(res**2))),
-                             float(np.max(np.abs(res)))))
+    # cluster candidates closer than the tolerance; one representative (median) each: the
+    # groups are sorted, so the median is the middle element or the mean of the middle two
+    starts = np.concatenate([[0], np.flatnonzero(cand[1:] - cand[:-1] > tol) + 1])
+    sizes = np.concatenate([starts[1:], [cand.size]]) - starts
+    starts, sizes = starts[sizes >= min_pairs], sizes[sizes >= min_pairs]
+    mid = starts + sizes // 2
+    medians = np.where(sizes % 2 == 1, cand[mid], (cand[mid - 1] + cand[mid]) / 2)
+    shifts, counts, i, j = _refine(c1d, c2, medians, tol, min_pairs)
+    res = (c2[j] - c1d[i] - np.repeat(shifts, counts)) * 1e3
+    rms = np.sqrt(_row_means(res**2, counts))
+    starts = _row_starts(counts)
+    largest = np.maximum.reduceat(np.abs(res), starts) if res.size else np.empty(0)
+    p1, p2 = c1[i], c2[j]
+    out = [Alignment(shift, t_ref, p1[a:a + n], p2[a:a + n], r, m)
+           for shift, a, n, r, m in zip(shifts.tolist(), starts.tolist(), counts.tolist(),
+                                        rms.tolist(), largest.tolist())]
     # the same alternative may be reached from several candidate groups
     unique: list[Alignment] = []
     for a in sorted(out, key=lambda a: (-a.n_pairs, a.rms_ms)):
@@ -422,7 +478,27 @@ def score_by_stim(c1: C1Crank, t_c2: np.ndarray, stim_c2: np.ndarray,
     list of Alignment
         ``options`` in the same order with ``stim_mismatch`` set.
     """
-    return [replace(a, stim_mismatch=stim_mismatch(c1, t_c2, stim_c2, a)) for a in options]
+    t_c2 = np.asarray(t_c2, dtype=float)
+    stim_c2 = np.asarray(stim_c2, dtype=bool)
+    if t_c2.size > 1 and not np.all(t_c2[1:] >= t_c2[:-1]):
+        counts = [stim_mismatch(c1, t_c2, stim_c2, a) for a in options]
+    else:
+        # increasing Computer 2 times: the samples inside Computer 1's log are one index range,
+        # and those under each run of one flag state on Computer 1 a sub-range of it, whose
+        # disagreements the running count of Computer 2's flag gives
+        change = np.flatnonzero(c1.stim[1:] != c1.stim[:-1]) + 1      # packets opening a run
+        state = c1.stim[np.concatenate([[0], change])]
+        at = np.concatenate([[c1.time_s[0]], c1.time_s[change], [c1.time_s[-1]]])
+        n_on_before = np.concatenate([[0], np.cumsum(stim_c2)])
+        bounds = np.empty((len(options), at.size), dtype=int)
+        for k, a in enumerate(options):
+            t1 = c2_to_c1(t_c2, a.offset_s, 0.0, a.t_ref_s)
+            bounds[k] = np.searchsorted(t1, at, side="left")
+            bounds[k, -1] = np.searchsorted(t1, at[-1], side="right")
+        n_on, n_all = np.diff(n_on_before[bounds], axis=1), np.diff(bounds, axis=1)
+        counts = np.sum(np.where(state, n_all - n_on, n_on), axis=1).tolist()
+    return [Alignment(a.offset_s, a.t_ref_s, a.pairs_c1, a.pairs_c2, a.rms_ms, a.max_ms, n)
+            for a, n in zip(options, counts)]
 
 
 def resolve_by_stim(c1: C1Crank, options: list[Alignment]) -> Alignment | None:
@@ -576,6 +652,7 @@ def fit_drift(t_ref_s: np.ndarray, offsets_s: np.ndarray, n_min: int,
     ok = np.isfinite(t) & np.isfinite(o)
     if ok.sum() < n_min:
         return None
+    from scipy.stats import theilslopes           # slow to import: imported when a drift is fitted
     slope, icpt, _, _ = theilslopes(o[ok], t[ok])
     used = ok & (np.abs(o - (icpt + slope * t)) <= outlier_ms / 1e3)
     if used.sum() < n_min:
